@@ -1,0 +1,1 @@
+//! Inputs: MovingAI maps and scenarios, EPH test sets, generated instances.

@@ -1,0 +1,70 @@
+//! Shortest 4-connected distances to one goal over the static map (the reference's per-goal
+//! "heuristic map"), computed once per instance and shared read-only by every ensemble member.
+
+use std::collections::VecDeque;
+
+use crate::grid::{Grid, Pos};
+
+/// Distance of a cell that cannot reach the goal (or is an obstacle).
+pub const UNREACHABLE: u32 = u32::MAX;
+
+/// BFS distances from `goal` to every cell, row-major. Obstacles and cells in other components are
+/// [`UNREACHABLE`]. A blocked goal still gets distance 0 but spreads nowhere.
+pub fn bfs_distances(grid: &Grid, goal: Pos) -> Vec<u32> {
+    let mut dist = vec![UNREACHABLE; grid.len()];
+    if !grid.in_bounds(goal) {
+        return dist;
+    }
+    let mut queue = VecDeque::new();
+    let g = grid.index(goal);
+    dist[g] = 0;
+    if grid.is_blocked_at(g) {
+        return dist;
+    }
+    queue.push_back(g);
+    let (h, w) = (grid.height(), grid.width());
+    while let Some(i) = queue.pop_front() {
+        let d = dist[i] + 1;
+        let (r, c) = (i / w, i % w);
+        let mut visit = |j: usize| {
+            if !grid.is_blocked_at(j) && dist[j] == UNREACHABLE {
+                dist[j] = d;
+                queue.push_back(j);
+            }
+        };
+        if r > 0 {
+            visit(i - w);
+        }
+        if r + 1 < h {
+            visit(i + w);
+        }
+        if c > 0 {
+            visit(i - 1);
+        }
+        if c + 1 < w {
+            visit(i + 1);
+        }
+    }
+    dist
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn distances_go_around_walls() {
+        // . . .
+        // . @ .
+        // . @ .
+        let g = Grid::new(
+            3,
+            3,
+            vec![false, false, false, false, true, false, false, true, false],
+        );
+        let d = bfs_distances(&g, Pos::new(2, 0));
+        assert_eq!(d[g.index(Pos::new(2, 2))], 6);
+        assert_eq!(d[g.index(Pos::new(1, 1))], UNREACHABLE);
+        assert_eq!(d[g.index(Pos::new(2, 0))], 0);
+    }
+}

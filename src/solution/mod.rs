@@ -1,0 +1,1 @@
+//! Paths, metrics and the independent validator.
