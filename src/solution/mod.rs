@@ -1,1 +1,3 @@
 //! Paths, metrics and the independent validator.
+
+pub mod validate;

@@ -1,0 +1,1 @@
+//! Independent plan validator (to be written).
