@@ -154,8 +154,9 @@ pub struct RandomParams {
 /// Method: draw the density `d` (if not given), shuffle all cells into a random order, and make
 /// the first `k` cells obstacles; then turn every free cell outside the largest 4-connected free
 /// region (ties: the region found first in row-major order) into an obstacle. `k` is the largest
-/// prefix (found by bisection) for which the final obstacle count stays at most `round(d·L²)`, so
-/// the final density is at most `d` and usually within a few cells of it.
+/// prefix (found by bisection) for which the final obstacle count stays at most `round(d·L²)`;
+/// then the following cells of the order are added one by one where the count stays within that
+/// target. So the final density is at most `d`, and in practice equal to it or a few cells short.
 /// Returns the target density used with the instance.
 pub fn random_instance(p: &RandomParams) -> Result<(Generated, f64)> {
     let l = p.size;
@@ -201,7 +202,29 @@ pub fn random_instance(p: &RandomParams) -> Result<(Generated, f64)> {
             hi = mid - 1;
         }
     }
-    let grid = Grid::new(l, l, build(lo));
+    // Top up: the final count can jump past the target when one more obstacle seals a pocket,
+    // so keep walking the order and add each next cell whose region fill stays within the target.
+    // Work is capped at about 2^26 cell visits (so huge maps stop early; they overshoot little).
+    let mut blocked = build(lo);
+    let mut count = obstacles(&blocked);
+    let max_tries = ((1usize << 26) / cells).max(16);
+    for &c in order[lo..].iter().take(max_tries) {
+        if count == target {
+            break;
+        }
+        if blocked[c] {
+            continue;
+        }
+        let mut trial = blocked.clone();
+        trial[c] = true;
+        keep_largest_region(l, l, &mut trial);
+        let n = obstacles(&trial);
+        if n <= target {
+            blocked = trial;
+            count = n;
+        }
+    }
+    let grid = Grid::new(l, l, blocked);
     let (starts, goals) = place_agents(&grid, p.agents, &mut rng)?;
     Ok((
         Generated {
@@ -549,10 +572,10 @@ mod tests {
         };
         let (g, d) = random_instance(&p).unwrap();
         assert_eq!(d, 0.3);
-        assert!(
-            g.density() <= 0.3 + 1e-12 && g.density() > 0.29,
-            "{}",
-            g.density()
+        assert_eq!(
+            g.grid.free_cells(),
+            1120,
+            "exactly round(0.3 * 1600) obstacles"
         );
         let mut blocked = g.grid.cells().to_vec();
         let region = keep_largest_region(40, 40, &mut blocked);
@@ -568,8 +591,21 @@ mod tests {
         })
         .unwrap();
         assert_ne!(g.grid, g3.grid);
-        let (_, drawn) = random_instance(&RandomParams { density: None, ..p }).unwrap();
-        assert!((0.0..=0.5).contains(&drawn));
+        for seed in 0..20 {
+            let (g, drawn) = random_instance(&RandomParams {
+                density: None,
+                seed,
+                ..p.clone()
+            })
+            .unwrap();
+            assert!((0.0..=0.5).contains(&drawn));
+            let target = (drawn * 1600.0).round() as usize;
+            let obstacles = 1600 - g.grid.free_cells();
+            assert!(
+                obstacles <= target && obstacles + 2 >= target,
+                "{obstacles} vs {target}"
+            );
+        }
     }
 
     #[test]

@@ -753,6 +753,43 @@ mod tests {
         }
     }
 
+    /// Every truncation and many one-byte corruptions of valid files give `Ok` or `Err`, never a
+    /// panic, and every error names a line.
+    #[test]
+    fn no_panics_on_mangled_input() {
+        let map = b"type octile\r\nheight 3\nwidth 4\nmap\n.@..\nTTW.\n....\n".to_vec();
+        let scen =
+            b"version 1\n1\tm.map\t4\t3\t0\t0\t3\t2\t5.0\n0\tm.map\t4\t3\t1\t0\t3\t0\t2\n".to_vec();
+        let subs = [
+            b'\n', b'\r', b'\t', b' ', b'0', b'9', b'-', b'.', b'@', b'x', 0xff, 0xc3,
+        ];
+        for (text, is_map) in [(map, true), (scen, false)] {
+            let mut inputs: Vec<Vec<u8>> = (0..=text.len()).map(|n| text[..n].to_vec()).collect();
+            for i in 0..text.len() {
+                for &b in &subs {
+                    let mut t = text.clone();
+                    t[i] = b;
+                    inputs.push(t);
+                }
+                let mut t = text.clone();
+                t.remove(i);
+                inputs.push(t);
+            }
+            for t in inputs {
+                let path = Path::new("f");
+                let r = if is_map {
+                    parse_map(path, &t).map(|_| ())
+                } else {
+                    parse_scen(path, &t).map(|_| ())
+                };
+                if let Err(e) = r {
+                    let m = e.to_string();
+                    assert!(m.starts_with("f:"), "{m}");
+                }
+            }
+        }
+    }
+
     #[test]
     fn scen_with_no_lines_parses_empty() {
         assert!(parse_scen(Path::new("s"), b"version 1\n")

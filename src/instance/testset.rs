@@ -301,6 +301,14 @@ mod tests {
     }
 
     #[test]
+    fn truncations_are_errors_not_panics() {
+        for n in 0..OK.len() {
+            let e = parse(&OK[..n]).map(|_| ()).expect_err(&OK[..n]);
+            assert!(e.to_string().starts_with("t.json"), "{e}");
+        }
+    }
+
+    #[test]
     fn bad_agents_name_instance_and_agent() {
         let t = parse(
             r#"{"name":"x","map_height":1,"map_width":3,"max_steps":1,"grid":["..@"],
