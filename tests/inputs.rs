@@ -585,63 +585,33 @@ fn generators_are_reproducible_and_reachable() {
         assert_ne!(read_all(&c), fa, "{args:?}");
     }
     let d = tmp("gen-bad");
-    let err = fails(&[
-        "gen",
-        "random",
-        "--size",
-        "3",
-        "--agents",
-        "5",
-        "--seed",
-        "1",
-        "--out",
-        s(&d),
-    ]);
-    assert!(
-        err.contains("5 agents need 10 distinct free cells"),
-        "{err}"
-    );
-    let err = fails(&[
-        "gen",
-        "random",
-        "--size",
-        "8",
-        "--density",
-        "1.5",
-        "--agents",
-        "1",
-        "--seed",
-        "1",
-        "--out",
-        s(&d),
-    ]);
-    assert!(err.contains("--density 1.5 is not in [0, 1)"), "{err}");
-    let err = fails(&[
-        "gen",
-        "warehouse",
-        "--border",
-        "0",
-        "--agents",
-        "1",
-        "--seed",
-        "1",
-        "--out",
-        s(&d),
-    ]);
-    assert!(err.contains("--border must be at least 1"), "{err}");
-    let err = fails(&[
-        "gen",
-        "warehouse",
-        "--agents",
-        "1",
-        "--seed",
-        "1",
-        "--out",
-        s(&d),
-        "--name",
-        "a/b",
-    ]);
-    assert!(err.contains("is not a plain file stem"), "{err}");
+    let gen_fails = |args: &str| {
+        let mut v: Vec<&str> = args.split_whitespace().collect();
+        v.extend(["--out", s(&d)]);
+        fails(&v)
+    };
+    let cases = [
+        (
+            "gen random --size 3 --agents 5 --seed 1",
+            "5 agents need 10 distinct free cells",
+        ),
+        (
+            "gen random --size 8 --density 1.5 --agents 1 --seed 1",
+            "--density 1.5 is not in [0, 1)",
+        ),
+        (
+            "gen warehouse --border 0 --agents 1 --seed 1",
+            "--border must be at least 1",
+        ),
+        (
+            "gen warehouse --agents 1 --seed 1 --name a/b",
+            "is not a plain file stem",
+        ),
+    ];
+    for (args, want) in cases {
+        let err = gen_fails(args);
+        assert!(err.contains(want), "{args}: {err}");
+    }
 }
 
 /// The demo maps in maps/ are exactly what the commands in maps/README.md produce.

@@ -116,10 +116,10 @@ pub fn parse_map(path: &Path, bytes: &[u8]) -> Result<Grid> {
         let toks = tokens(line);
         let (key, value_col, value) = match toks.as_slice() {
             [(_, k), (c, v)] if *k == "height" || *k == "width" => (*k, *c, *v),
-            [(_, k), _, (c3, _), ..] if *k == "height" || *k == "width" => {
+            [(_, k), (_, v), (c3, _), ..] if *k == "height" || *k == "width" => {
                 return Err(Error::parse(
                     at(n, *c3),
-                    format!("unexpected text after '{}'", clip(line)),
+                    format!("unexpected text after '{k} {}'", clip(v)),
                     format!("write the size line as '{k} N'"),
                 ));
             }
@@ -648,7 +648,7 @@ mod tests {
             ),
             (
                 "type octile\nheight 2\nwidth 3 4\nmap\n".into(),
-                "m.map:3:9: unexpected text after",
+                "m.map:3:9: unexpected text after 'width 3'",
             ),
             (
                 "type octile\nsize 2\nwidth 3\nmap\n".into(),
