@@ -1,10 +1,13 @@
 //! `eph-solve`: the command-line front end.
 //!
-//! Subcommands: `inspect` (instance summary as JSON) and `gen` (seeded instance generators).
+//! Without a subcommand it solves one instance (`eph-solve --model M.onnx --scen F.scen`);
+//! subcommands: `inspect` (instance summary as JSON) and `gen` (seeded instance generators).
 //!
-//! Exit codes: 0 success; 2 bad input or usage (unreadable or malformed files, invalid instances,
-//! arguments that do not fit together; clap's own argument errors also exit 2); 3 model or ONNX
-//! Runtime problems. Errors are printed to stderr as `error: <message>` with a `fix:` line.
+//! Exit codes: 0 success (for a solve: every agent reached its goal); 1 a solve where no ensemble
+//! member succeeded (output files are still written, with `"success": false`); 2 bad input or
+//! usage (unreadable or malformed files, invalid instances, arguments that do not fit together;
+//! clap's own argument errors also exit 2; nothing is written); 3 model or ONNX Runtime problems.
+//! Errors are printed to stderr as `error: <message>` with a `fix:` line.
 
 mod cli;
 
@@ -16,11 +19,15 @@ use clap::{Parser, Subcommand};
 #[command(
     name = "eph-solve",
     version,
-    about = "EPH learned multi-agent path finding: inference engine and instance tools"
+    about = "EPH learned multi-agent path finding: inference engine and instance tools",
+    subcommand_negates_reqs = true,
+    args_conflicts_with_subcommands = true
 )]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+    #[command(flatten)]
+    solve: cli::solve::SolveArgs,
 }
 
 #[derive(Subcommand, Debug)]
@@ -34,8 +41,13 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
-        Command::Inspect(args) => cli::inspect::run(args),
-        Command::Gen(args) => cli::gen::run(args),
+        Some(Command::Inspect(args)) => cli::inspect::run(args),
+        Some(Command::Gen(args)) => cli::gen::run(args),
+        None => match cli::solve::run(&cli.solve) {
+            Ok(cli::solve::Outcome::Solved) => Ok(()),
+            Ok(cli::solve::Outcome::Unsolved) => return ExitCode::from(cli::EXIT_UNSOLVED),
+            Err(e) => Err(e),
+        },
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

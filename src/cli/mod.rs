@@ -2,10 +2,13 @@
 
 pub mod gen;
 pub mod inspect;
+pub mod solve;
 pub mod source;
 
 use eph::Error;
 
+/// Exit code of a solve in which no ensemble member reached every goal.
+pub const EXIT_UNSOLVED: u8 = 1;
 /// Exit code for bad input or usage: unreadable or malformed files, invalid instances,
 /// inconsistent arguments (the same code clap uses for its own argument errors).
 pub const EXIT_INPUT: u8 = 2;

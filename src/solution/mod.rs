@@ -1,3 +1,154 @@
-//! Paths, metrics and the independent validator.
+//! Solutions: the selected member's paths, the metrics users compare (makespan, sum of costs),
+//! the per-member table, and the text plan format of Kei18's mapf-visualizer.
 
 pub mod validate;
+
+use std::fmt::Write as _;
+
+use serde::Serialize;
+
+use crate::ensemble::{MemberConfig, MemberRun, Stopped};
+use crate::grid::Pos;
+
+/// One member's line in the solution.
+#[derive(Clone, Debug, Serialize)]
+pub struct MemberSummary {
+    pub index: usize,
+    pub config: MemberConfig,
+    pub success: bool,
+    pub episode_length: usize,
+    pub arrived: usize,
+    pub num_comm: u64,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub stopped: Option<Stopped>,
+}
+
+/// What `eph-solve --out` writes.
+#[derive(Clone, Debug, Serialize)]
+pub struct Solution {
+    pub instance: String,
+    pub num_agents: usize,
+    pub max_steps: usize,
+    pub success: bool,
+    /// Steps executed by the selected member.
+    pub makespan: usize,
+    pub sum_of_costs: usize,
+    pub selected_member: usize,
+    /// Per agent, `[row, col]` at t = 0..=makespan.
+    pub paths: Vec<Vec<[i32; 2]>>,
+    pub members: Vec<MemberSummary>,
+}
+
+impl Solution {
+    pub fn new(
+        instance: &str,
+        goals: &[Pos],
+        max_steps: usize,
+        members: &[MemberConfig],
+        runs: &[MemberRun],
+        selected: usize,
+    ) -> Solution {
+        let best = &runs[selected];
+        let paths = agent_paths(&best.trajectory);
+        Solution {
+            instance: instance.to_string(),
+            num_agents: goals.len(),
+            max_steps,
+            success: best.success,
+            makespan: best.steps,
+            sum_of_costs: sum_of_costs(&paths, goals),
+            selected_member: selected,
+            paths: paths
+                .iter()
+                .map(|p| p.iter().map(|q| [q.row, q.col]).collect())
+                .collect(),
+            members: runs
+                .iter()
+                .zip(members)
+                .enumerate()
+                .map(|(index, (r, c))| MemberSummary {
+                    index,
+                    config: *c,
+                    success: r.success,
+                    episode_length: r.steps,
+                    arrived: r.arrived,
+                    num_comm: r.num_comm,
+                    stopped: r.stopped.clone(),
+                })
+                .collect(),
+        }
+    }
+
+    /// Paths as positions, `[agent][t]`.
+    pub fn positions(&self) -> Vec<Vec<Pos>> {
+        self.paths
+            .iter()
+            .map(|p| p.iter().map(|&[r, c]| Pos::new(r, c)).collect())
+            .collect()
+    }
+}
+
+/// Transposes a `[t][agent]` trajectory into `[agent][t]` paths.
+pub fn agent_paths(trajectory: &[Vec<Pos>]) -> Vec<Vec<Pos>> {
+    let n = trajectory.first().map_or(0, Vec::len);
+    (0..n)
+        .map(|a| trajectory.iter().map(|step| step[a]).collect())
+        .collect()
+}
+
+/// Σ over agents of the time after which the agent stays on its goal for good (the path length
+/// if it never does).
+pub fn sum_of_costs(paths: &[Vec<Pos>], goals: &[Pos]) -> usize {
+    paths
+        .iter()
+        .zip(goals)
+        .map(|(p, g)| {
+            let last_off = p.iter().rposition(|q| q != g);
+            match last_off {
+                None => 0,
+                Some(t) => t + 1,
+            }
+        })
+        .sum()
+}
+
+/// Kei18's mapf-visualizer plan: one line `t:(x,y),(x,y),...` per time step, x = column.
+pub fn plan_text(paths: &[Vec<Pos>]) -> String {
+    let steps = paths.first().map_or(0, Vec::len);
+    let mut s = String::new();
+    for t in 0..steps {
+        let _ = write!(s, "{t}:");
+        for p in paths {
+            let _ = write!(s, "({},{}),", p[t].col, p[t].row);
+        }
+        s.push('\n');
+    }
+    s
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn sum_of_costs_counts_last_arrival() {
+        let g = [Pos::new(0, 2), Pos::new(1, 1)];
+        let paths = vec![
+            vec![
+                Pos::new(0, 0),
+                Pos::new(0, 1),
+                Pos::new(0, 2),
+                Pos::new(0, 2),
+            ],
+            // On its goal, pushed off, back: cost 3.
+            vec![
+                Pos::new(1, 1),
+                Pos::new(1, 0),
+                Pos::new(1, 1),
+                Pos::new(1, 1),
+            ],
+        ];
+        assert_eq!(sum_of_costs(&paths, &g), 2 + 2);
+        assert_eq!(plan_text(&paths).lines().next(), Some("0:(0,0),(1,1),"));
+    }
+}

@@ -21,7 +21,7 @@ use crate::grid::{Grid, Pos};
 /// A NaN counts as larger than everything (the first NaN wins), as in PyTorch's CPU kernel; a row
 /// of only `-inf` gives 0. Network outputs are never NaN, so this only matters for robustness.
 #[inline]
-pub(crate) fn argmax(values: &[f32]) -> usize {
+pub fn argmax(values: &[f32]) -> usize {
     let mut best = 0;
     for (i, &v) in values.iter().enumerate().skip(1) {
         let b = values[best];
