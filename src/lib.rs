@@ -11,6 +11,7 @@ pub mod grid;
 pub mod instance;
 pub mod network;
 pub mod observe;
+pub mod planner;
 pub mod record;
 pub mod solution;
 pub mod step;

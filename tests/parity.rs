@@ -6,9 +6,9 @@
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
-use eph::ensemble::{run_all, run_member, select, Preset};
+use eph::ensemble::{run_all, run_member, select, EnsembleOptions, Preset};
 use eph::instance::{Instance, Source};
-use eph::network::{OnnxModel, OnnxSession};
+use eph::network::{OnnxModel, OnnxSession, SessionPool};
 use eph::observe::GoalFields;
 use eph::record::{StepObserver, StepRecord, StoppedRecord};
 use serde_json::Value;
@@ -109,7 +109,7 @@ fn check_instance(file: &str) {
     .load()
     .unwrap_or_else(|e| panic!("{e}"));
     let max_steps = golden["max_steps"].as_u64().unwrap() as usize;
-    let fields = GoalFields::new(instance.grid.clone(), &instance.starts, &instance.goals);
+    let fields = GoalFields::new(instance.grid.clone(), &instance.goals);
     let members = Preset::EphRandom.members();
     let mut session = session();
     let mut failures = Vec::new();
@@ -313,10 +313,15 @@ fn ensemble_selects_first_of_tied_members() {
     }
     .load()
     .unwrap_or_else(|e| panic!("{e}"));
-    let fields = GoalFields::new(instance.grid.clone(), &instance.starts, &instance.goals);
+    let fields = GoalFields::new(instance.grid.clone(), &instance.goals);
     let members = Preset::EphRandom.members();
-    let one = run_all(&instance, &fields, model(), &members, 256, Some(1)).unwrap();
-    let two = run_all(&instance, &fields, model(), &members, 256, Some(2)).unwrap();
+    let pool = SessionPool::new(model().clone());
+    let opts = |threads| EnsembleOptions {
+        max_steps: 256,
+        threads: Some(threads),
+    };
+    let one = run_all(&instance, &fields, &pool, &members, &opts(1)).unwrap();
+    let two = run_all(&instance, &fields, &pool, &members, &opts(2)).unwrap();
     assert_eq!(select(&one), 14);
     assert_eq!(one[14].steps, 63);
     for (a, b) in one.iter().zip(&two) {

@@ -3,12 +3,10 @@
 
 use std::path::{Path, PathBuf};
 
-use eph::ensemble::{run_all, run_member, select, tau_rho_grid, AepChoice, MemberConfig, Preset};
-use eph::instance::Instance;
-use eph::network::OnnxModel;
-use eph::observe::GoalFields;
+use eph::ensemble::{tau_rho_grid, AepChoice, Preset};
+use eph::planner::{default_preset, Planner, Problem, SolveOptions};
 use eph::record::trace::Trace;
-use eph::solution::{plan_text, validate::validate, Solution};
+use eph::solution::plan_text;
 use eph::{Error, Result};
 
 use super::source::InstanceArgs;
@@ -82,130 +80,49 @@ pub fn default_model() -> PathBuf {
     }
 }
 
-/// The preset the reference uses for this kind of map.
-pub fn default_preset(instance: &Instance) -> Preset {
-    let g = &instance.grid;
-    if g.height() == g.width() && (g.height() == 40 || g.height() == 80) {
-        Preset::EphRandom
-    } else {
-        Preset::EphStructured
-    }
-}
-
 pub fn run(args: &SolveArgs) -> Result<Outcome> {
-    let instance = args.instance.source()?.load()?;
-    instance.check_reachable()?;
-    let max_steps = match args.max_steps.or_else(|| instance.step_cap()) {
-        Some(0) => {
-            return Err(Error::usage(
-                "--max-steps must be at least 1",
-                "give --max-steps 256, say",
-            ))
-        }
-        Some(t) => t,
-        None => {
-            return Err(Error::usage(
-                format!(
-                    "the map is {}x{}: the reference has no step cap for it",
-                    instance.grid.height(),
-                    instance.grid.width()
-                ),
-                "give --max-steps T",
-            ))
-        }
-    };
-    if args.threads == Some(0) {
-        return Err(Error::usage(
-            "--threads must be at least 1",
-            "omit --threads to use all cores",
-        ));
-    }
-    let (ensemble_name, mut members): (String, Vec<MemberConfig>) = if !args.tau.is_empty() {
+    let problem = Problem::load(&args.instance.source()?)?;
+    let (ensemble_name, members) = if !args.tau.is_empty() {
         (
-            "tau x rho grid".into(),
+            "tau x rho grid".to_string(),
             tau_rho_grid(&args.tau, &args.rho, args.aep)?,
         )
     } else {
-        let p = args.ensemble.unwrap_or_else(|| default_preset(&instance));
-        (p.name().into(), p.members())
+        let p = args
+            .ensemble
+            .unwrap_or_else(|| default_preset(problem.instance()));
+        (p.name().to_string(), p.members())
     };
-    let mut indices: Vec<usize> = (0..members.len()).collect();
-    if let Some(k) = args.member {
-        if k >= members.len() {
-            return Err(Error::usage(
-                format!(
-                    "--member {k} does not exist: {ensemble_name} has {} members",
-                    members.len()
-                ),
-                format!("give --member 0..={}", members.len() - 1),
-            ));
-        }
-        members = vec![members[k]];
-        indices = vec![k];
-    }
-    let model_path = args.model.clone().unwrap_or_else(default_model);
-    let model = OnnxModel::load(&model_path)?;
-    let fields = GoalFields::new(instance.grid.clone(), &instance.starts, &instance.goals);
-
-    let started = std::time::Instant::now();
-    let runs = run_all(
-        &instance,
-        &fields,
-        &model,
-        &members,
-        max_steps,
-        args.threads,
-    )?;
-    let elapsed = started.elapsed();
-    let chosen = select(&runs);
-    let mut solution = Solution::new(
-        &instance.name,
-        &instance.goals,
-        max_steps,
-        &members,
-        &runs,
-        chosen,
-    );
-    // Report members by their index in the full ensemble.
-    solution.selected_member = indices[chosen];
-    for (m, &i) in solution.members.iter_mut().zip(&indices) {
-        m.index = i;
-    }
-    let paths = solution.positions();
-    if let Err(v) = validate(
-        &instance.grid,
-        &instance.starts,
-        &instance.goals,
-        &paths,
-        solution.success,
-    ) {
-        return Err(Error::Runtime {
-            message: format!(
-                "internal error: the plan of member {} fails validation: {v}",
-                solution.selected_member
+    let options = SolveOptions {
+        members,
+        only_member: args.member,
+        max_steps: args.max_steps,
+        threads: args.threads,
+    };
+    // Check the arguments against the instance before the (slower) model load.
+    Planner::step_cap(&problem, &options)?;
+    if let Some(k) = args.member.filter(|&k| k >= options.members.len()) {
+        return Err(Error::usage(
+            format!(
+                "--member {k} does not exist: {ensemble_name} has {} members",
+                options.members.len()
             ),
-            fix: "this is a bug in eph; please report it with the command line".into(),
-        });
+            format!("give --member 0..={}", options.members.len() - 1),
+        ));
     }
+    let planner = Planner::load(args.model.clone().unwrap_or_else(default_model))?;
+    let outcome = planner.solve(&problem, &options)?;
+    let solution = &outcome.solution;
+    let chosen = &outcome.members[outcome.selected_run];
 
+    // Everything that can fail on input has been checked: write the outputs.
     if let Some(path) = &args.out {
-        write(path, &to_json(&solution)?)?;
+        write(path, &to_json(solution)?)?;
     }
     if let Some(path) = &args.trace {
-        // Re-run the selected member with a trace observer: members are deterministic, so this
-        // replays exactly the same episode without keeping every member's trace in memory.
         let mut trace = Trace::default();
-        let mut session = model.session()?;
-        let mut policy = session.policy();
-        let again = run_member(
-            &instance,
-            &fields,
-            &members[chosen],
-            max_steps,
-            &mut policy,
-            &mut trace,
-        )?;
-        if again.trajectory != runs[chosen].trajectory {
+        let again = planner.replay(&problem, chosen, outcome.max_steps, &mut trace)?;
+        if again.trajectory != outcome.runs[outcome.selected_run].trajectory {
             return Err(Error::Runtime {
                 message: "internal error: replaying the selected member for --trace gave a different episode".into(),
                 fix: "this is a bug in eph; please report it".into(),
@@ -214,24 +131,30 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         write(path, &to_json(&trace)?)?;
     }
     if let Some(path) = &args.plan {
-        write(path, &plan_text(&paths))?;
+        write(path, &plan_text(&solution.positions()))?;
     }
-    let solved = runs.iter().filter(|r| r.success).count();
+    let instance = problem.instance();
+    let solved = outcome.runs.iter().filter(|r| r.success).count();
     eprintln!(
-        "{}: {} agents, {} members ({ensemble_name}), {solved} solved; selected member {} ({}): {} in {} steps, sum of costs {}; {:.2}s",
+        "{}: {} agents, {} member(s) of {ensemble_name}, {solved} solved; selected member {} ({}): {} in {} steps (lower bound {}), sum of costs {} (lower bound {}); {:.2}s",
         instance.name,
         instance.num_agents(),
-        members.len(),
+        outcome.members.len(),
         solution.selected_member,
-        members[chosen].name(),
+        chosen.name(),
         if solution.success { "success" } else { "no success" },
         solution.makespan,
+        problem.makespan_lower_bound(),
         solution.sum_of_costs,
-        elapsed.as_secs_f64()
+        problem.soc_lower_bound(),
+        outcome.elapsed.as_secs_f64()
     );
-    for r in &runs {
+    for (r, m) in outcome.runs.iter().zip(&solution.members) {
         if let Some(s) = &r.stopped {
-            eprintln!("  note: a member stopped at step {}: {}", s.step, s.reason);
+            eprintln!(
+                "  note: member {} stopped at step {}: {}",
+                m.index, s.step, s.reason
+            );
         }
     }
     Ok(if solution.success {

@@ -11,7 +11,7 @@ pub use member::{run_member, MemberRun, Stopped};
 
 use crate::error::{Error, Result};
 use crate::instance::Instance;
-use crate::network::OnnxModel;
+use crate::network::SessionPool;
 use crate::observe::GoalFields;
 use crate::record::NoObserver;
 
@@ -25,37 +25,42 @@ pub fn select(runs: &[MemberRun]) -> usize {
         .map_or(0, |(i, _)| i)
 }
 
-/// Runs every member on `threads` worker threads (None = rayon's default) and returns the runs in
-/// member order. Results do not depend on the thread count: members share nothing mutable.
+/// How an ensemble runs.
+#[derive(Clone, Debug)]
+pub struct EnsembleOptions {
+    /// Step cap of every member.
+    pub max_steps: usize,
+    /// Worker threads (None = rayon's global pool, i.e. all cores).
+    pub threads: Option<usize>,
+}
+
+/// Runs every member and returns the runs in member order. Results do not depend on the thread
+/// count: members share nothing mutable (each borrows its own session from `sessions`).
 pub fn run_all(
     instance: &Instance,
     fields: &GoalFields,
-    model: &OnnxModel,
+    sessions: &SessionPool,
     members: &[MemberConfig],
-    max_steps: usize,
-    threads: Option<usize>,
+    options: &EnsembleOptions,
 ) -> Result<Vec<MemberRun>> {
     let work = || -> Result<Vec<MemberRun>> {
         members
             .par_iter()
-            .map_init(
-                || model.session(),
-                |session, config| {
-                    let session = session.as_mut().map_err(clone_error)?;
-                    let mut policy = session.policy();
-                    run_member(
-                        instance,
-                        fields,
-                        config,
-                        max_steps,
-                        &mut policy,
-                        &mut NoObserver,
-                    )
-                },
-            )
+            .map(|config| {
+                let mut session = sessions.get()?;
+                let mut policy = session.policy();
+                run_member(
+                    instance,
+                    fields,
+                    config,
+                    options.max_steps,
+                    &mut policy,
+                    &mut NoObserver,
+                )
+            })
             .collect()
     };
-    match threads {
+    match options.threads {
         None => work(),
         Some(t) => rayon::ThreadPoolBuilder::new()
             .num_threads(t.max(1))
@@ -67,21 +72,6 @@ pub fn run_all(
                 )
             })?
             .install(work),
-    }
-}
-
-/// Session creation errors are reported by every worker that hit them.
-fn clone_error(e: &mut Error) -> Error {
-    match e {
-        Error::Model { path, message, fix } => Error::Model {
-            path: path.clone(),
-            message: message.clone(),
-            fix: fix.clone(),
-        },
-        other => Error::Runtime {
-            message: other.to_string(),
-            fix: "see the message above".into(),
-        },
     }
 }
 

@@ -10,7 +10,7 @@ use crate::error::Result;
 use crate::grid::{Action, Grid, Pos};
 use crate::observe::Occupancy;
 
-pub use onnx::{OnnxModel, OnnxPolicy, OnnxSession};
+pub use onnx::{OnnxModel, OnnxPolicy, OnnxSession, PooledSession, SessionPool};
 pub use passes::Passes;
 
 pub use crate::strategies::argmax;

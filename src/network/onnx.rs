@@ -289,3 +289,68 @@ impl Policy for OnnxPolicy<'_> {
         Ok(())
     }
 }
+
+/// Sessions kept for reuse: a solve borrows one per worker and returns it, so a long-lived
+/// planner pays for session creation once per thread, not once per solve.
+#[derive(Debug)]
+pub struct SessionPool {
+    model: OnnxModel,
+    free: std::sync::Mutex<Vec<OnnxSession>>,
+}
+
+/// A session borrowed from a [`SessionPool`]; goes back when dropped.
+pub struct PooledSession<'p> {
+    pool: &'p SessionPool,
+    session: Option<OnnxSession>,
+}
+
+impl SessionPool {
+    pub fn new(model: OnnxModel) -> SessionPool {
+        SessionPool {
+            model,
+            free: std::sync::Mutex::new(Vec::new()),
+        }
+    }
+
+    pub fn model(&self) -> &OnnxModel {
+        &self.model
+    }
+
+    /// A free session, or a new one.
+    pub fn get(&self) -> Result<PooledSession<'_>> {
+        let reused = self.free.lock().unwrap_or_else(|e| e.into_inner()).pop();
+        let session = match reused {
+            Some(s) => s,
+            None => self.model.session()?,
+        };
+        Ok(PooledSession {
+            pool: self,
+            session: Some(session),
+        })
+    }
+}
+
+impl std::ops::Deref for PooledSession<'_> {
+    type Target = OnnxSession;
+    fn deref(&self) -> &OnnxSession {
+        self.session.as_ref().expect("present until drop")
+    }
+}
+
+impl std::ops::DerefMut for PooledSession<'_> {
+    fn deref_mut(&mut self) -> &mut OnnxSession {
+        self.session.as_mut().expect("present until drop")
+    }
+}
+
+impl Drop for PooledSession<'_> {
+    fn drop(&mut self) {
+        if let Some(s) = self.session.take() {
+            self.pool
+                .free
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .push(s);
+        }
+    }
+}

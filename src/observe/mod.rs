@@ -23,44 +23,42 @@ pub const CHANNELS: usize = 6;
 /// Floats per agent observation.
 pub const OBS_LEN: usize = CHANNELS * FOV * FOV;
 
-/// Per-goal heuristic bits for every agent, plus each agent's start-goal distance.
+/// Per-goal BFS distances and heuristic bits for every agent. They depend only on the static map
+/// and the goals, so one value serves every ensemble member and every re-plan with new starts.
 ///
-/// Memory: one byte per (agent, cell) — 1000 agents on a 161×63 map take about 10 MB.
+/// Memory: five bytes per (agent, cell) — 1000 agents on a 161×63 map take about 50 MB.
 #[derive(Debug)]
 pub struct GoalFields {
     grid: Arc<Grid>,
     /// `bits[agent * cells + cell]`: bit 0 up, 1 down, 2 left, 3 right.
     bits: Vec<u8>,
-    start_goal: Vec<u32>,
+    /// `dist[agent * cells + cell]`: shortest distance to the agent's goal.
+    dist: Vec<u32>,
+    num_agents: usize,
 }
 
 impl GoalFields {
-    /// Runs one BFS per goal (in parallel) and keeps only the direction bits.
-    pub fn new(grid: Arc<Grid>, starts: &[Pos], goals: &[Pos]) -> GoalFields {
+    /// Runs one BFS per goal (in parallel).
+    pub fn new(grid: Arc<Grid>, goals: &[Pos]) -> GoalFields {
         let cells = grid.len();
-        let per_agent: Vec<(Vec<u8>, u32)> = starts
+        let per_agent: Vec<(Vec<u8>, Vec<u32>)> = goals
             .par_iter()
-            .zip(goals.par_iter())
-            .map(|(&s, &g)| {
+            .map(|&g| {
                 let dist = bfs_distances(&grid, g);
-                let d = if grid.in_bounds(s) {
-                    dist[grid.index(s)]
-                } else {
-                    UNREACHABLE
-                };
-                (direction_bits(&grid, &dist), d)
+                (direction_bits(&grid, &dist), dist)
             })
             .collect();
         let mut bits = Vec::with_capacity(cells * goals.len());
-        let mut start_goal = Vec::with_capacity(goals.len());
+        let mut dist = Vec::with_capacity(cells * goals.len());
         for (b, d) in per_agent {
             bits.extend_from_slice(&b);
-            start_goal.push(d);
+            dist.extend_from_slice(&d);
         }
         GoalFields {
             grid,
             bits,
-            start_goal,
+            dist,
+            num_agents: goals.len(),
         }
     }
 
@@ -69,12 +67,16 @@ impl GoalFields {
     }
 
     pub fn num_agents(&self) -> usize {
-        self.start_goal.len()
+        self.num_agents
     }
 
-    /// Shortest 4-connected start-goal distance per agent ([`UNREACHABLE`] if none).
-    pub fn start_goal_distances(&self) -> &[u32] {
-        &self.start_goal
+    /// Shortest 4-connected distance from `p` to `agent`'s goal ([`UNREACHABLE`] if none or if
+    /// `p` is off the map).
+    pub fn distance(&self, agent: usize, p: Pos) -> u32 {
+        if !self.grid.in_bounds(p) {
+            return UNREACHABLE;
+        }
+        self.dist[agent * self.grid.len() + self.grid.index(p)]
     }
 
     /// Direction bits of `agent` at flat cell `cell`.
@@ -214,7 +216,7 @@ mod tests {
 
     fn build() -> Vec<f32> {
         let (grid, starts, goals) = small();
-        let fields = GoalFields::new(grid.clone(), &starts, &goals);
+        let fields = GoalFields::new(grid.clone(), &goals);
         let mut occ = Occupancy::new(&grid);
         occ.set(&grid, &starts);
         let mut out = Vec::new();
@@ -274,8 +276,9 @@ mod tests {
     fn unreachable_cells_have_no_bits() {
         // . @ .   goal (0,0); (0,2) is cut off.
         let grid = Arc::new(Grid::new(1, 3, vec![false, true, false]));
-        let fields = GoalFields::new(grid, &[Pos::new(0, 0)], &[Pos::new(0, 0)]);
+        let fields = GoalFields::new(grid, &[Pos::new(0, 0)]);
         assert_eq!(fields.bits(0, 2), 0);
-        assert_eq!(fields.start_goal_distances(), &[0]);
+        assert_eq!(fields.distance(0, Pos::new(0, 0)), 0);
+        assert_eq!(fields.distance(0, Pos::new(0, 2)), UNREACHABLE);
     }
 }

@@ -1,0 +1,339 @@
+//! The library's front door: load a model once, describe a problem, solve it as often as needed.
+//!
+//! ```no_run
+//! use eph::planner::{Planner, Problem, SolveOptions};
+//! use eph::{Grid, Pos};
+//!
+//! # fn main() -> eph::Result<()> {
+//! let planner = Planner::load("models/eph.onnx")?;            // once
+//! let grid = Grid::open(12, 12);
+//! let problem = Problem::from_grid(
+//!     "demo",
+//!     grid,
+//!     vec![Pos::new(0, 0), Pos::new(11, 11)],
+//!     vec![Pos::new(11, 0), Pos::new(0, 11)],
+//! )?;
+//! let outcome = planner.solve(&problem, &SolveOptions::for_problem(&problem).max_steps(64))?;
+//! println!("success {} in {} steps", outcome.solution.success, outcome.solution.makespan);
+//! // A fleet manager re-plans from new positions; the per-goal fields are reused.
+//! let moved = problem.with_starts(vec![Pos::new(1, 0), Pos::new(10, 11)])?;
+//! let again = planner.solve(&moved, &SolveOptions::for_problem(&moved).max_steps(64))?;
+//! # let _ = again;
+//! # Ok(())
+//! # }
+//! ```
+
+use std::path::Path;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use crate::ensemble::{
+    run_all, run_member, select, EnsembleOptions, MemberConfig, MemberRun, Preset,
+};
+use crate::error::{Error, Result};
+use crate::grid::{Grid, Pos};
+use crate::instance::{Instance, Source};
+use crate::network::{OnnxModel, SessionPool};
+use crate::observe::distance::UNREACHABLE;
+use crate::observe::GoalFields;
+use crate::record::StepObserver;
+use crate::solution::validate::validate;
+use crate::solution::Solution;
+
+/// A checked instance plus the per-goal data every solve of it needs.
+#[derive(Clone, Debug)]
+pub struct Problem {
+    instance: Instance,
+    fields: Arc<GoalFields>,
+    distances: Vec<u32>,
+}
+
+impl Problem {
+    /// Checks that every goal is reachable and computes the per-goal fields.
+    pub fn new(instance: Instance) -> Result<Problem> {
+        let fields = Arc::new(GoalFields::new(instance.grid.clone(), &instance.goals));
+        Problem::with_fields(instance, fields)
+    }
+
+    fn with_fields(instance: Instance, fields: Arc<GoalFields>) -> Result<Problem> {
+        let mut distances = Vec::with_capacity(instance.num_agents());
+        for (a, &s) in instance.starts.iter().enumerate() {
+            let d = fields.distance(a, s);
+            if d == UNREACHABLE {
+                return Err(Error::instance(
+                    format!(
+                        "agent {a}'s goal {} cannot be reached from its start {s} by 4-connected moves",
+                        instance.goals[a]
+                    ),
+                    format!("put agent {a}'s start and goal in the same connected region of free cells"),
+                ));
+            }
+            distances.push(d);
+        }
+        Ok(Problem {
+            instance,
+            fields,
+            distances,
+        })
+    }
+
+    /// An in-memory problem: a grid, and one start and goal per agent (agent order matters).
+    pub fn from_grid(name: &str, grid: Grid, starts: Vec<Pos>, goals: Vec<Pos>) -> Result<Problem> {
+        Problem::new(Instance::new(name, Arc::new(grid), starts, goals)?)
+    }
+
+    /// A problem from files (MovingAI scen, or an EPH test set).
+    pub fn load(source: &Source) -> Result<Problem> {
+        Problem::new(source.load()?)
+    }
+
+    /// The same map and goals with new start positions (re-planning); the per-goal fields are
+    /// shared, not recomputed.
+    pub fn with_starts(&self, starts: Vec<Pos>) -> Result<Problem> {
+        let i = &self.instance;
+        let mut instance = Instance::new(i.name.clone(), i.grid.clone(), starts, i.goals.clone())?;
+        instance.max_steps = i.max_steps;
+        Problem::with_fields(instance, self.fields.clone())
+    }
+
+    pub fn instance(&self) -> &Instance {
+        &self.instance
+    }
+
+    pub fn fields(&self) -> &GoalFields {
+        &self.fields
+    }
+
+    /// Shortest start-goal distance per agent.
+    pub fn distances(&self) -> &[u32] {
+        &self.distances
+    }
+
+    /// The makespan lower bound: the longest shortest start-goal distance.
+    pub fn makespan_lower_bound(&self) -> u32 {
+        self.distances.iter().copied().max().unwrap_or(0)
+    }
+
+    /// The sum-of-costs lower bound.
+    pub fn soc_lower_bound(&self) -> u64 {
+        self.distances.iter().map(|&d| d as u64).sum()
+    }
+}
+
+/// What to run.
+#[derive(Clone, Debug)]
+pub struct SolveOptions {
+    /// The ensemble, in order (selection ties go to the lowest index).
+    pub members: Vec<MemberConfig>,
+    /// Run only this member of `members` (reported under its index).
+    pub only_member: Option<usize>,
+    /// Step cap; None = the instance's own cap or the reference's cap for the map.
+    pub max_steps: Option<usize>,
+    /// Worker threads (None = all cores).
+    pub threads: Option<usize>,
+}
+
+impl SolveOptions {
+    /// The reference's preset for this kind of map (see [`default_preset`]).
+    pub fn for_problem(problem: &Problem) -> SolveOptions {
+        SolveOptions::preset(default_preset(problem.instance()))
+    }
+
+    pub fn preset(preset: Preset) -> SolveOptions {
+        SolveOptions {
+            members: preset.members(),
+            only_member: None,
+            max_steps: None,
+            threads: None,
+        }
+    }
+
+    pub fn max_steps(mut self, t: usize) -> SolveOptions {
+        self.max_steps = Some(t);
+        self
+    }
+
+    pub fn threads(mut self, n: usize) -> SolveOptions {
+        self.threads = Some(n);
+        self
+    }
+
+    pub fn only_member(mut self, k: usize) -> SolveOptions {
+        self.only_member = Some(k);
+        self
+    }
+}
+
+/// The preset the reference uses for this kind of map: `eph-random` for square 40×40 and 80×80
+/// (random) maps, `eph-structured` for everything else.
+pub fn default_preset(instance: &Instance) -> Preset {
+    let g = &instance.grid;
+    if g.height() == g.width() && (g.height() == 40 || g.height() == 80) {
+        Preset::EphRandom
+    } else {
+        Preset::EphStructured
+    }
+}
+
+/// A solve's result: the validated solution plus every member's run.
+#[derive(Clone, Debug)]
+pub struct Outcome {
+    pub solution: Solution,
+    /// The members that ran, in order (one when `only_member` was set).
+    pub members: Vec<MemberConfig>,
+    /// Their runs, in the same order.
+    pub runs: Vec<MemberRun>,
+    /// Position of the selected run in `runs`.
+    pub selected_run: usize,
+    pub max_steps: usize,
+    pub elapsed: Duration,
+}
+
+/// A loaded model and its reusable ONNX Runtime sessions.
+#[derive(Debug)]
+pub struct Planner {
+    sessions: SessionPool,
+}
+
+impl Planner {
+    /// Loads and checks an ONNX model (contract: `models/README.md`).
+    pub fn load(model: impl AsRef<Path>) -> Result<Planner> {
+        Ok(Planner::new(OnnxModel::load(model)?))
+    }
+
+    pub fn new(model: OnnxModel) -> Planner {
+        Planner {
+            sessions: SessionPool::new(model),
+        }
+    }
+
+    pub fn model(&self) -> &OnnxModel {
+        self.sessions.model()
+    }
+
+    /// The step cap a solve of `problem` with `options` uses.
+    pub fn step_cap(problem: &Problem, options: &SolveOptions) -> Result<usize> {
+        let i = problem.instance();
+        match options.max_steps.or_else(|| i.step_cap()) {
+            Some(0) => Err(Error::usage(
+                "the step cap must be at least 1",
+                "give --max-steps 256, say",
+            )),
+            Some(t) => Ok(t),
+            None => Err(Error::usage(
+                format!(
+                    "the map is {}x{}: the reference has no step cap for it",
+                    i.grid.height(),
+                    i.grid.width()
+                ),
+                "give --max-steps T (or SolveOptions::max_steps)",
+            )),
+        }
+    }
+
+    /// Runs the ensemble, selects a member as the reference does, and validates its plan.
+    pub fn solve(&self, problem: &Problem, options: &SolveOptions) -> Result<Outcome> {
+        let max_steps = Planner::step_cap(problem, options)?;
+        if options.threads == Some(0) {
+            return Err(Error::usage(
+                "the thread count must be at least 1",
+                "omit --threads to use all cores",
+            ));
+        }
+        let (members, indices): (Vec<MemberConfig>, Vec<usize>) = match options.only_member {
+            None => (
+                options.members.clone(),
+                (0..options.members.len()).collect(),
+            ),
+            Some(k) if k < options.members.len() => (vec![options.members[k]], vec![k]),
+            Some(k) => {
+                return Err(Error::usage(
+                    format!(
+                        "member {k} does not exist: the ensemble has {} members",
+                        options.members.len()
+                    ),
+                    format!(
+                        "choose a member in 0..={}",
+                        options.members.len().saturating_sub(1)
+                    ),
+                ))
+            }
+        };
+        if members.is_empty() {
+            return Err(Error::usage(
+                "the ensemble has no members",
+                "give at least one member",
+            ));
+        }
+        let instance = problem.instance();
+        let started = Instant::now();
+        let runs = run_all(
+            instance,
+            problem.fields(),
+            &self.sessions,
+            &members,
+            &EnsembleOptions {
+                max_steps,
+                threads: options.threads,
+            },
+        )?;
+        let elapsed = started.elapsed();
+        let chosen = select(&runs);
+        let mut solution = Solution::new(
+            &instance.name,
+            &instance.goals,
+            max_steps,
+            &members,
+            &runs,
+            chosen,
+        );
+        solution.selected_member = indices[chosen];
+        for (m, &i) in solution.members.iter_mut().zip(&indices) {
+            m.index = i;
+        }
+        if let Err(v) = validate(
+            &instance.grid,
+            &instance.starts,
+            &instance.goals,
+            &solution.positions(),
+            solution.success,
+        ) {
+            return Err(Error::Runtime {
+                message: format!(
+                    "internal error: the plan of member {} fails validation: {v}",
+                    solution.selected_member
+                ),
+                fix: "this is a bug in eph; please report it with the input".into(),
+            });
+        }
+        Ok(Outcome {
+            solution,
+            members,
+            runs,
+            selected_run: chosen,
+            max_steps,
+            elapsed,
+        })
+    }
+
+    /// Runs one member again with an observer (for traces and recordings). Members are
+    /// deterministic, so this replays exactly the episode the solve produced.
+    pub fn replay(
+        &self,
+        problem: &Problem,
+        member: &MemberConfig,
+        max_steps: usize,
+        observer: &mut dyn StepObserver,
+    ) -> Result<MemberRun> {
+        let mut session = self.sessions.get()?;
+        let mut policy = session.policy();
+        run_member(
+            problem.instance(),
+            problem.fields(),
+            member,
+            max_steps,
+            &mut policy,
+            observer,
+        )
+    }
+}
