@@ -2,6 +2,7 @@
 
 pub mod gen;
 pub mod inspect;
+pub mod rerun;
 pub mod solve;
 pub mod source;
 

@@ -63,6 +63,9 @@ pub struct SolveArgs {
     /// Write the plan in mapf-visualizer's `t:(x,y),...` text format here.
     #[arg(long, value_name = "FILE.txt")]
     pub plan: Option<PathBuf>,
+
+    #[command(flatten)]
+    pub rerun: super::rerun::RerunArgs,
 }
 
 /// How `solve` ended, for the exit code.
@@ -101,6 +104,7 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
     };
     // Check the arguments against the instance before the (slower) model load.
     Planner::step_cap(&problem, &options)?;
+    args.rerun.check()?;
     if let Some(k) = args.member.filter(|&k| k >= options.members.len()) {
         return Err(Error::usage(
             format!(
@@ -132,6 +136,9 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
     }
     if let Some(path) = &args.plan {
         write(path, &plan_text(&solution.positions()))?;
+    }
+    if args.rerun.wanted() {
+        super::rerun::record(&args.rerun, &planner, &problem, &outcome)?;
     }
     let instance = problem.instance();
     let solved = outcome.runs.iter().filter(|r| r.success).count();
