@@ -35,6 +35,7 @@ use std::str::FromStr as _;
 use std::time::{Duration, Instant};
 
 use ::rerun as rr;
+use rayon::prelude::*;
 use rr::blueprint::components::{
     ActiveTab, ColumnShare, ContainerKind, IncludedContent, PanelState, PlayState, QueryExpression,
     RootContainer, RowShare, TimelineName, ViewClass, VisibleTimeRange,
@@ -1131,17 +1132,21 @@ pub fn record_solve(
     );
     let recording = Recording::start(sinks, problem, &id)?;
     recording.send_blueprint(&recorded, solution.selected_member)?;
-    let mut reports = Vec::new();
-    for &r in &runs {
-        let mut recorder = recording.member(indices[r], &outcome.members[r])?;
-        planner.replay(
-            problem,
-            &outcome.members[r],
-            outcome.max_steps,
-            &mut recorder,
-        )?;
-        reports.push(recorder.finish(Some(&outcome.runs[r]))?);
-    }
+    // Members replay in parallel (`all`); each callback sets the step time before it logs, so
+    // Rerun's per-thread time stays right even when rayon interleaves members on one thread.
+    let reports = runs
+        .par_iter()
+        .map(|&r| {
+            let mut recorder = recording.member(indices[r], &outcome.members[r])?;
+            planner.replay(
+                problem,
+                &outcome.members[r],
+                outcome.max_steps,
+                &mut recorder,
+            )?;
+            recorder.finish(Some(&outcome.runs[r]))
+        })
+        .collect::<Result<Vec<_>>>()?;
     recording.log_summary(&summary_markdown(problem, outcome))?;
     let files = recording.finish()?;
     Ok(RecordReport {
