@@ -350,6 +350,64 @@ json.dump({"entities": sorted(entities), "static": sorted(static), "agents": age
         assert_eq!(cells_at(&r, &entity, makespan), path_cells(&sol, makespan));
     }
 
+    /// What recording costs, on the 64-agent warehouse test set (instance 0, 512 steps): the
+    /// solve, a plain replay of the selected member, and the replay recorded to a file.
+    #[test]
+    #[ignore = "measurement; run: cargo test --test rerun -- --ignored --nocapture"]
+    fn recording_overhead_on_a_64_agent_warehouse() {
+        use eph::instance::Source;
+        use eph::planner::{Planner, Problem, SolveOptions};
+        use eph::record::rerun::{record_solve, Members, Sink};
+        use eph::record::NoObserver;
+
+        let shared = std::env::var_os("EPH_SHARED")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| repo().join("../shared"));
+        let problem = Problem::load(&Source::TestSet {
+            path: shared.join("benchmarks/eph-testsets/warehouse_64agents.json"),
+            index: 0,
+        })
+        .expect("the shared warehouse test set ($EPH_SHARED or ../shared)");
+        let planner = Planner::load(repo().join("models/eph.onnx")).unwrap();
+        let outcome = planner
+            .solve(&problem, &SolveOptions::for_problem(&problem))
+            .unwrap();
+        let member = outcome.members[outcome.selected_run];
+        let dir = scratch("overhead");
+        let rrd = dir.join("warehouse64.rrd");
+        for round in 0..2 {
+            let t = Instant::now();
+            planner
+                .replay(&problem, &member, outcome.max_steps, &mut NoObserver)
+                .unwrap();
+            let plain = t.elapsed().as_secs_f64();
+            let report = record_solve(
+                &planner,
+                &problem,
+                &outcome,
+                &[Sink::File(rrd.clone())],
+                Members::Best,
+            )
+            .unwrap();
+            let recorded = report.elapsed.as_secs_f64();
+            let steps = report.members[0].steps;
+            let logging = report.members[0].logging.as_secs_f64();
+            eprintln!(
+                "round {round}: solve {:.2}s ({} members); replay {plain:.2}s; replay + recording \
+                 {recorded:.2}s (+{:.1}% over the replay, {:.1}% of the solve); logging in the \
+                 callbacks {logging:.3}s = {:.0} us/step over {steps} steps ({:.2}% of the solve); \
+                 file {:.2} MB",
+                outcome.elapsed.as_secs_f64(),
+                outcome.members.len(),
+                100.0 * (recorded - plain) / plain,
+                100.0 * recorded / outcome.elapsed.as_secs_f64(),
+                logging * 1e6 / steps as f64,
+                100.0 * logging / outcome.elapsed.as_secs_f64(),
+                report.files[0].1 as f64 / 1e6,
+            );
+        }
+    }
+
     /// A real viewer renders the recording headless (software Vulkan); skips, with the reason,
     /// where the viewer cannot start.
     fn screenshot(tools: &Tools, rrd: &Path, dir: &Path) {

@@ -75,10 +75,27 @@ pub enum Sink {
 }
 
 impl Sink {
-    /// Checks a sink before the (slow) solve: a connect URL must be a Rerun proxy URL.
+    /// Checks a sink before the (slow) solve: a file's folder must exist, a connect URL must be
+    /// a Rerun proxy URL.
     pub fn check(&self) -> Result<()> {
-        if let Sink::Connect(url) = self {
-            proxy_uri(url)?;
+        match self {
+            Sink::Connect(url) => {
+                proxy_uri(url)?;
+            }
+            Sink::File(path) => {
+                let dir = path.parent().filter(|d| !d.as_os_str().is_empty());
+                if let Some(dir) = dir.filter(|d| !d.is_dir()) {
+                    return Err(Error::usage(
+                        format!(
+                            "--rerun {}: folder {} does not exist",
+                            path.display(),
+                            dir.display()
+                        ),
+                        "create the folder first, or give another path",
+                    ));
+                }
+            }
+            Sink::Spawn => {}
         }
         Ok(())
     }
