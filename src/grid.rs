@@ -170,6 +170,25 @@ impl Grid {
         self.blocked[index]
     }
 
+    /// Calls `f` with the flat index of each in-bounds 4-neighbour of cell `index`, in the order
+    /// up, down, left, right.
+    #[inline]
+    pub fn for_each_neighbour(&self, index: usize, mut f: impl FnMut(usize)) {
+        let (w, r, c) = (self.width, index / self.width, index % self.width);
+        if r > 0 {
+            f(index - w);
+        }
+        if r + 1 < self.height {
+            f(index + w);
+        }
+        if c > 0 {
+            f(index - 1);
+        }
+        if c + 1 < w {
+            f(index + 1);
+        }
+    }
+
     pub fn free_cells(&self) -> usize {
         self.blocked.iter().filter(|b| !**b).count()
     }

@@ -358,6 +358,7 @@ fn place_agents(grid: &Grid, n: usize, rng: &mut Rng) -> Result<(Vec<Pos>, Vec<P
 /// row-major order). Returns that region's size.
 fn keep_largest_region(h: usize, w: usize, blocked: &mut [bool]) -> usize {
     const NONE: u32 = u32::MAX;
+    let shape = Grid::open(h, w);
     let mut label = vec![NONE; h * w];
     let mut stack = Vec::new();
     let (mut best, mut best_size, mut next) = (NONE, 0usize, 0u32);
@@ -370,25 +371,12 @@ fn keep_largest_region(h: usize, w: usize, blocked: &mut [bool]) -> usize {
         stack.push(seed);
         while let Some(i) = stack.pop() {
             size += 1;
-            let (r, c) = (i / w, i % w);
-            let mut visit = |j: usize| {
+            shape.for_each_neighbour(i, |j| {
                 if !blocked[j] && label[j] == NONE {
                     label[j] = next;
                     stack.push(j);
                 }
-            };
-            if r > 0 {
-                visit(i - w);
-            }
-            if r + 1 < h {
-                visit(i + w);
-            }
-            if c > 0 {
-                visit(i - 1);
-            }
-            if c + 1 < w {
-                visit(i + 1);
-            }
+            });
         }
         if size > best_size {
             best = next;

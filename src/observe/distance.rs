@@ -22,28 +22,14 @@ pub fn bfs_distances(grid: &Grid, goal: Pos) -> Vec<u32> {
         return dist;
     }
     queue.push_back(g);
-    let (h, w) = (grid.height(), grid.width());
     while let Some(i) = queue.pop_front() {
         let d = dist[i] + 1;
-        let (r, c) = (i / w, i % w);
-        let mut visit = |j: usize| {
+        grid.for_each_neighbour(i, |j| {
             if !grid.is_blocked_at(j) && dist[j] == UNREACHABLE {
                 dist[j] = d;
                 queue.push_back(j);
             }
-        };
-        if r > 0 {
-            visit(i - w);
-        }
-        if r + 1 < h {
-            visit(i + w);
-        }
-        if c > 0 {
-            visit(i - 1);
-        }
-        if c + 1 < w {
-            visit(i + 1);
-        }
+        });
     }
     dist
 }
