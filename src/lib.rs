@@ -7,6 +7,7 @@
 
 pub mod ensemble;
 pub mod error;
+pub mod expert;
 pub mod grid;
 pub mod instance;
 pub mod network;
