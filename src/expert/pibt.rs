@@ -143,10 +143,12 @@ impl Pibt {
             self.occupied_next[c] = i as u32;
             self.touched.push(c);
             next[i] = grid.pos(c);
-            if j != NONE && c != here && !self.planned[j as usize] {
-                if !self.plan(grid, fields, pos, j as usize, Some(i), next) {
-                    continue;
-                }
+            if j != NONE
+                && c != here
+                && !self.planned[j as usize]
+                && !self.plan(grid, fields, pos, j as usize, Some(i), next)
+            {
+                continue;
             }
             return true;
         }
