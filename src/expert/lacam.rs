@@ -1,0 +1,397 @@
+//! LaCAM — Lazy Constraints Addition search for MAPF (Okumura, AAAI 2023): a complete planner
+//! that searches over joint configurations, using constrained PIBT to generate each successor
+//! and adding low-level constraints ("agent i goes to cell v") only when a configuration is
+//! revisited. It finds a solution whenever one exists (given enough nodes), not a shortest one.
+//!
+//! Used as the expert whose first step labels states for imitation learning, and as a baseline.
+//!
+//! ```
+//! use std::sync::Arc;
+//! use eph::expert::lacam::{lacam, Limits};
+//! use eph::observe::GoalFields;
+//! use eph::{Grid, Pos};
+//!
+//! // A corridor with one side pocket: plain PIBT livelocks here, LaCAM does not.
+//! let mut blocked = vec![false; 10];
+//! for c in [5, 6, 8, 9] { blocked[c] = true; }
+//! let grid = Arc::new(Grid::new(2, 5, blocked));
+//! let (starts, goals) = (vec![Pos::new(0, 0), Pos::new(0, 4)], vec![Pos::new(0, 4), Pos::new(0, 0)]);
+//! let fields = GoalFields::new(grid.clone(), &goals);
+//! let plan = lacam(&grid, &fields, &starts, &goals, &Limits::default()).expect("solvable");
+//! assert_eq!(plan.last().unwrap(), &goals);
+//! ```
+
+use std::collections::{HashMap, VecDeque};
+use std::time::Instant;
+
+use crate::grid::{Grid, Pos};
+use crate::instance::generate::Rng;
+use crate::observe::GoalFields;
+
+const NONE: u32 = u32::MAX;
+
+/// When to give up.
+#[derive(Clone, Debug)]
+pub struct Limits {
+    /// Maximum number of high-level nodes (distinct configurations) kept.
+    pub max_nodes: usize,
+    /// Wall-clock deadline.
+    pub deadline: Option<Instant>,
+    /// Seed of the tie-breaking and constraint-order randomness (results are deterministic for a
+    /// given seed).
+    pub seed: u64,
+}
+
+impl Default for Limits {
+    fn default() -> Self {
+        Limits {
+            max_nodes: 200_000,
+            deadline: None,
+            seed: 0,
+        }
+    }
+}
+
+struct HighNode {
+    config: Vec<u32>,
+    parent: Option<usize>,
+    priority: Vec<f64>,
+    order: Vec<usize>,
+    /// Low-level constraint nodes still to try (indices into `LowNodes`), breadth first.
+    tree: VecDeque<usize>,
+}
+
+/// Constraint chains: each node adds "agent `who` moves to `cell`" to its parent's chain.
+#[derive(Default)]
+struct LowNodes {
+    parent: Vec<u32>,
+    who: Vec<u32>,
+    cell: Vec<u32>,
+    depth: Vec<u32>,
+}
+
+impl LowNodes {
+    fn push(&mut self, parent: Option<usize>, who: usize, cell: u32) -> usize {
+        let depth = parent.map_or(0, |p| self.depth[p] + 1);
+        self.parent.push(parent.map_or(NONE, |p| p as u32));
+        self.who.push(who as u32);
+        self.cell.push(cell);
+        self.depth.push(depth);
+        self.who.len() - 1
+    }
+}
+
+/// Searches for a plan from `starts` to `goals`; returns the configurations at t = 0..=T.
+/// `None` when the limits are hit first.
+pub fn lacam(
+    grid: &Grid,
+    fields: &GoalFields,
+    starts: &[Pos],
+    goals: &[Pos],
+    limits: &Limits,
+) -> Option<Vec<Vec<Pos>>> {
+    let n = starts.len();
+    let goal_cfg: Vec<u32> = goals.iter().map(|&g| grid.index(g) as u32).collect();
+    let mut rng = Rng::new(limits.seed);
+    let mut gen = Generator::new(grid, n, &mut rng);
+    let dist = |i: usize, c: u32| fields.distance(i, grid.pos(c as usize));
+
+    let mut nodes: Vec<HighNode> = Vec::new();
+    let mut low = LowNodes::default();
+    let mut explored: HashMap<Vec<u32>, usize> = HashMap::new();
+    let start_cfg: Vec<u32> = starts.iter().map(|&s| grid.index(s) as u32).collect();
+    let priority: Vec<f64> = (0..n)
+        .map(|i| dist(i, start_cfg[i]) as f64 / n.max(1) as f64)
+        .collect();
+    let root = new_node(start_cfg, None, priority, &mut low);
+    explored.insert(root.config.clone(), 0);
+    nodes.push(root);
+    let mut open: Vec<usize> = vec![0];
+    let mut next_cfg = vec![0u32; n];
+    let mut steps = 0usize;
+    while let Some(&top) = open.last() {
+        steps += 1;
+        if steps % 256 == 0 && limits.deadline.is_some_and(|d| Instant::now() >= d) {
+            return None;
+        }
+        if nodes[top].config == goal_cfg {
+            return Some(backtrack(grid, &nodes, top));
+        }
+        let Some(c) = nodes[top].tree.pop_front() else {
+            open.pop();
+            continue;
+        };
+        let depth = low.depth[c] as usize;
+        if depth < n {
+            let i = nodes[top].order[depth];
+            let here = nodes[top].config[i] as usize;
+            let mut cells: Vec<u32> = vec![here as u32];
+            grid.for_each_neighbour(here, |v| {
+                if !grid.is_blocked_at(v) {
+                    cells.push(v as u32);
+                }
+            });
+            let len = cells.len();
+            gen.rng.partial_shuffle(&mut cells, len);
+            for v in cells {
+                let child = low.push(Some(c), i, v);
+                nodes[top].tree.push_back(child);
+            }
+        }
+        if !gen.generate(grid, fields, &nodes[top], &low, c, &mut next_cfg) {
+            continue;
+        }
+        if let Some(&seen) = explored.get(&next_cfg) {
+            open.push(seen);
+            continue;
+        }
+        if nodes.len() >= limits.max_nodes {
+            return None;
+        }
+        let parent = &nodes[top];
+        let priority: Vec<f64> = (0..n)
+            .map(|i| {
+                if dist(i, next_cfg[i]) != 0 {
+                    parent.priority[i] + 1.0
+                } else {
+                    parent.priority[i] - parent.priority[i].floor()
+                }
+            })
+            .collect();
+        let node = new_node(next_cfg.clone(), Some(top), priority, &mut low);
+        explored.insert(node.config.clone(), nodes.len());
+        open.push(nodes.len());
+        nodes.push(node);
+    }
+    None
+}
+
+fn new_node(
+    config: Vec<u32>,
+    parent: Option<usize>,
+    priority: Vec<f64>,
+    low: &mut LowNodes,
+) -> HighNode {
+    let mut order: Vec<usize> = (0..config.len()).collect();
+    order.sort_by(|&a, &b| priority[b].total_cmp(&priority[a]).then(a.cmp(&b)));
+    // The root of every constraint tree is the empty chain (who/cell unused at depth 0).
+    let root = low.push(None, 0, NONE);
+    HighNode {
+        config,
+        parent,
+        priority,
+        order,
+        tree: VecDeque::from([root]),
+    }
+}
+
+fn backtrack(grid: &Grid, nodes: &[HighNode], mut k: usize) -> Vec<Vec<Pos>> {
+    let mut out = Vec::new();
+    loop {
+        out.push(
+            nodes[k]
+                .config
+                .iter()
+                .map(|&c| grid.pos(c as usize))
+                .collect(),
+        );
+        match nodes[k].parent {
+            Some(p) => k = p,
+            None => break,
+        }
+    }
+    out.reverse();
+    out
+}
+
+/// PIBT under constraints: the configuration generator of LaCAM.
+struct Generator<'r> {
+    rng: &'r mut Rng,
+    /// Random per-cell tie-breakers in [0, 1) for the candidate order.
+    tie: Vec<f64>,
+    occupied_now: Vec<u32>,
+    occupied_next: Vec<u32>,
+    next: Vec<u32>,
+    touched: Vec<usize>,
+}
+
+impl<'r> Generator<'r> {
+    fn new(grid: &Grid, n: usize, rng: &'r mut Rng) -> Generator<'r> {
+        let tie = (0..grid.len()).map(|_| rng.unit_f64()).collect();
+        Generator {
+            rng,
+            tie,
+            occupied_now: vec![NONE; grid.len()],
+            occupied_next: vec![NONE; grid.len()],
+            next: vec![NONE; n],
+            touched: Vec::new(),
+        }
+    }
+
+    /// Writes a successor of `node.config` that satisfies the constraint chain ending at `c`;
+    /// false if the constraints collide or an agent cannot be placed.
+    fn generate(
+        &mut self,
+        grid: &Grid,
+        fields: &GoalFields,
+        node: &HighNode,
+        low: &LowNodes,
+        c: usize,
+        out: &mut [u32],
+    ) -> bool {
+        let cfg = &node.config;
+        for (i, &v) in cfg.iter().enumerate() {
+            self.occupied_now[v as usize] = i as u32;
+            self.next[i] = NONE;
+        }
+        let ok = self.place(grid, fields, node, low, c);
+        if ok {
+            out.copy_from_slice(&self.next);
+        }
+        for &v in cfg {
+            self.occupied_now[v as usize] = NONE;
+        }
+        for &v in &self.touched {
+            self.occupied_next[v] = NONE;
+        }
+        self.touched.clear();
+        ok
+    }
+
+    fn place(
+        &mut self,
+        grid: &Grid,
+        fields: &GoalFields,
+        node: &HighNode,
+        low: &LowNodes,
+        c: usize,
+    ) -> bool {
+        let cfg = &node.config;
+        let mut k = c;
+        while low.depth[k] > 0 {
+            let (i, v) = (low.who[k] as usize, low.cell[k]);
+            if self.occupied_next[v as usize] != NONE {
+                return false;
+            }
+            // A constrained agent must not swap with another constrained agent.
+            let j = self.occupied_now[v as usize];
+            if j != NONE && self.next[j as usize] == cfg[i] {
+                return false;
+            }
+            self.reserve(i, v);
+            k = low.parent[k] as usize;
+        }
+        for &i in &node.order {
+            if self.next[i] == NONE && !self.pibt(grid, fields, cfg, i) {
+                return false;
+            }
+        }
+        true
+    }
+
+    fn reserve(&mut self, i: usize, v: u32) {
+        self.occupied_next[v as usize] = i as u32;
+        self.touched.push(v as usize);
+        self.next[i] = v;
+    }
+
+    fn pibt(&mut self, grid: &Grid, fields: &GoalFields, cfg: &[u32], i: usize) -> bool {
+        let here = cfg[i];
+        let mut cand = [(0f64, 0u32); 5];
+        let mut len = 0;
+        let mut push = |v: u32| {
+            cand[len] = (
+                fields.distance(i, grid.pos(v as usize)) as f64 + self.tie[v as usize],
+                v,
+            );
+            len += 1;
+        };
+        push(here);
+        grid.for_each_neighbour(here as usize, |v| {
+            if !grid.is_blocked_at(v) {
+                push(v as u32);
+            }
+        });
+        let cand = &mut cand[..len];
+        cand.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for &(_, v) in cand.iter() {
+            if self.occupied_next[v as usize] != NONE {
+                continue;
+            }
+            let j = self.occupied_now[v as usize];
+            if j != NONE && self.next[j as usize] == here {
+                continue; // swap
+            }
+            self.reserve(i, v);
+            if j == NONE || v == here {
+                return true;
+            }
+            if self.next[j as usize] == NONE && !self.pibt(grid, fields, cfg, j as usize) {
+                continue;
+            }
+            return true;
+        }
+        self.reserve(i, here);
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::sync::Arc;
+
+    use super::*;
+    use crate::solution::{agent_paths, validate::validate};
+
+    fn solve(grid: Grid, starts: Vec<Pos>, goals: Vec<Pos>) -> Vec<Vec<Pos>> {
+        let grid = Arc::new(grid);
+        let fields = GoalFields::new(grid.clone(), &goals);
+        let plan = lacam(&grid, &fields, &starts, &goals, &Limits::default()).expect("solved");
+        validate(&grid, &starts, &goals, &agent_paths(&plan), true).expect("valid plan");
+        plan
+    }
+
+    #[test]
+    fn solves_the_pocket_swap_that_pibt_cannot() {
+        let mut blocked = vec![false; 10];
+        for c in [5, 6, 8, 9] {
+            blocked[c] = true;
+        }
+        solve(
+            Grid::new(2, 5, blocked),
+            vec![Pos::new(0, 0), Pos::new(0, 4)],
+            vec![Pos::new(0, 4), Pos::new(0, 0)],
+        );
+    }
+
+    #[test]
+    fn solves_a_dense_rotation() {
+        // Eight agents on a 3×3 ring around an obstacle, each going two cells clockwise.
+        let mut blocked = vec![false; 9];
+        blocked[4] = true;
+        let ring = [
+            (0, 0),
+            (0, 1),
+            (0, 2),
+            (1, 2),
+            (2, 2),
+            (2, 1),
+            (2, 0),
+            (1, 0),
+        ];
+        let p = |k: usize| Pos::new(ring[k % 8].0, ring[k % 8].1);
+        let starts: Vec<Pos> = (0..7).map(p).collect();
+        let goals: Vec<Pos> = (0..7).map(|k| p(k + 2)).collect();
+        solve(Grid::new(3, 3, blocked), starts, goals);
+    }
+
+    #[test]
+    fn reports_unsolvable_within_limits() {
+        // Two agents that must swap in a dead-end corridor: impossible.
+        let grid = Arc::new(Grid::open(1, 3));
+        let starts = vec![Pos::new(0, 0), Pos::new(0, 1)];
+        let goals = vec![Pos::new(0, 1), Pos::new(0, 0)];
+        let fields = GoalFields::new(grid.clone(), &goals);
+        assert!(lacam(&grid, &fields, &starts, &goals, &Limits::default()).is_none());
+    }
+}
