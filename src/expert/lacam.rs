@@ -111,7 +111,7 @@ pub fn lacam(
     let mut steps = 0usize;
     while let Some(&top) = open.last() {
         steps += 1;
-        if steps % 256 == 0 && limits.deadline.is_some_and(|d| Instant::now() >= d) {
+        if steps.is_multiple_of(256) && limits.deadline.is_some_and(|d| Instant::now() >= d) {
             return None;
         }
         if nodes[top].config == goal_cfg {
