@@ -40,9 +40,17 @@ impl std::fmt::Display for Location {
 
 #[derive(Debug, thiserror::Error)]
 pub enum Error {
-    /// A file could not be read at all.
-    #[error("{path}: cannot read file: {source}")]
+    /// A file could not be read at all (missing, a folder, no permission, ...).
+    #[error("{path}: cannot read file: {source}\n  fix: {}", read_fix(.source))]
     Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+
+    /// An output file could not be written.
+    #[error("{path}: cannot write file: {source}\n  fix: {}", write_fix(.source))]
+    Write {
         path: PathBuf,
         #[source]
         source: std::io::Error,
@@ -111,6 +119,33 @@ impl Error {
             path: path.into(),
             source,
         }
+    }
+
+    pub fn write(path: impl Into<PathBuf>, source: std::io::Error) -> Error {
+        Error::Write {
+            path: path.into(),
+            source,
+        }
+    }
+}
+
+fn read_fix(e: &std::io::Error) -> &'static str {
+    use std::io::ErrorKind::*;
+    match e.kind() {
+        NotFound => "check the path (a relative path starts at the current folder)",
+        PermissionDenied => "check the file's permissions",
+        IsADirectory => "give the path of a file, not of a folder",
+        _ => "check that the path names a readable file",
+    }
+}
+
+fn write_fix(e: &std::io::Error) -> &'static str {
+    use std::io::ErrorKind::*;
+    match e.kind() {
+        NotFound => "create the folder first, or write somewhere else",
+        PermissionDenied => "write to a folder you have permission to write to",
+        IsADirectory => "give a file name, not a folder",
+        _ => "check the path and the free disk space",
     }
 }
 

@@ -49,8 +49,27 @@ pub struct Problem {
 }
 
 impl Problem {
-    /// Checks that every goal is reachable and computes the per-goal fields.
+    /// Checks that every goal is reachable and computes the per-goal fields (one BFS per goal).
+    ///
+    /// Fails with [`Error::Instance`] when a goal cannot be reached from its start, or when the
+    /// fields would take more than [`MAX_MEMORY_BYTES`] (5 bytes per agent and cell), before
+    /// allocating them.
     pub fn new(instance: Instance) -> Result<Problem> {
+        let cells = instance.grid.len() as u64;
+        let agents = instance.num_agents() as u64;
+        let need = cells.saturating_mul(agents).saturating_mul(5);
+        if need > MAX_MEMORY_BYTES {
+            return Err(Error::instance(
+                format!(
+                    "{agents} agents on a {}x{} map need {} of per-goal fields (5 bytes per agent and cell), more than the limit of {}",
+                    instance.grid.height(),
+                    instance.grid.width(),
+                    gib(need),
+                    gib(MAX_MEMORY_BYTES)
+                ),
+                "use fewer agents (--agents N) or a smaller map",
+            ));
+        }
         let fields = Arc::new(GoalFields::new(instance.grid.clone(), &instance.goals));
         Problem::with_fields(instance, fields)
     }
@@ -118,6 +137,16 @@ impl Problem {
     pub fn soc_lower_bound(&self) -> u64 {
         self.distances.iter().map(|&d| d as u64).sum()
     }
+}
+
+/// The most memory one solve may plan for, per kind: the per-goal fields of a [`Problem`]
+/// (5 bytes per agent and cell) and, separately, the members' trajectories (8 bytes per agent,
+/// step and member at the step cap). Inputs beyond it fail fast with a clear error instead of
+/// running the machine out of memory. 8 GiB; the benchmark instances need at most ~50 MB.
+pub const MAX_MEMORY_BYTES: u64 = 8 << 30;
+
+fn gib(bytes: u64) -> String {
+    format!("{:.1} GiB", bytes as f64 / (1u64 << 30) as f64)
 }
 
 /// What to run.
@@ -231,8 +260,19 @@ impl Planner {
         }
     }
 
-    /// Runs the ensemble, selects a member as the reference does, and validates its plan.
-    pub fn solve(&self, problem: &Problem, options: &SolveOptions) -> Result<Outcome> {
+    /// Checks `options` against `problem` without running anything and returns the step cap:
+    /// a step cap of at least 1 ([`Planner::step_cap`]), at least one thread, a non-empty
+    /// ensemble, `only_member` in range, and trajectories that fit [`MAX_MEMORY_BYTES`].
+    /// [`Planner::solve`] runs the same checks; the CLI calls this before loading the model.
+    pub fn check(problem: &Problem, options: &SolveOptions) -> Result<usize> {
+        Planner::plan(problem, options).map(|(t, _, _)| t)
+    }
+
+    /// The checks of [`Planner::check`]; also returns the members to run and their indices.
+    fn plan(
+        problem: &Problem,
+        options: &SolveOptions,
+    ) -> Result<(usize, Vec<MemberConfig>, Vec<usize>)> {
         let max_steps = Planner::step_cap(problem, options)?;
         if options.threads == Some(0) {
             return Err(Error::usage(
@@ -265,6 +305,33 @@ impl Planner {
                 "give at least one member",
             ));
         }
+        let agents = problem.instance().num_agents() as u64;
+        let need = (max_steps as u64)
+            .saturating_add(1)
+            .saturating_mul(agents)
+            .saturating_mul(members.len() as u64)
+            .saturating_mul(8);
+        if need > MAX_MEMORY_BYTES {
+            return Err(Error::usage(
+                format!(
+                    "a step cap of {max_steps} for {agents} agents and {} member(s) needs up to {} of trajectories, more than the limit of {}",
+                    members.len(),
+                    gib(need),
+                    gib(MAX_MEMORY_BYTES)
+                ),
+                "give a smaller --max-steps (the reference uses 256 to 512), or run fewer members (--member K)",
+            ));
+        }
+        Ok((max_steps, members, indices))
+    }
+
+    /// Runs the ensemble, selects a member as the reference does, and validates its plan.
+    ///
+    /// Errors: the checks of [`Planner::check`] ([`Error::Usage`]); [`Error::Model`] or
+    /// [`Error::Runtime`] when ONNX Runtime fails. A plan that fails validation would be a bug
+    /// in eph and is reported as [`Error::Runtime`], never returned.
+    pub fn solve(&self, problem: &Problem, options: &SolveOptions) -> Result<Outcome> {
+        let (max_steps, members, indices) = Planner::plan(problem, options)?;
         let instance = problem.instance();
         let started = Instant::now();
         let runs = run_all(
@@ -274,7 +341,8 @@ impl Planner {
             &members,
             &EnsembleOptions {
                 max_steps,
-                threads: options.threads,
+                // More workers than members would only idle (results never depend on it).
+                threads: options.threads.map(|t| t.min(members.len())),
             },
         )?;
         let elapsed = started.elapsed();

@@ -664,3 +664,1101 @@ fn demo_maps_match_their_readme_commands() {
         assert!(v["agents"].as_u64().unwrap() >= 32);
     }
 }
+
+// ---------------------------------------------------------------------------------------------
+// Issue 8: bad input everywhere (solve, library, model, ONNX Runtime, flags), determinism.
+// ---------------------------------------------------------------------------------------------
+
+use eph::error::Error;
+use eph::planner::{Planner, Problem, SolveOptions, MAX_MEMORY_BYTES};
+use eph::{Grid, Pos};
+
+fn bin_env(args: &[&str], env: &[(&str, &Path)]) -> Output {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_eph-solve"));
+    c.args(args);
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    c.output().expect("run eph-solve")
+}
+
+/// Runs a solve with `--out`, `--trace` and `--plan` into `dir` appended; expects exit `code`, a
+/// one-line `error: ...` on stderr (with a `fix:` line unless it is clap's), nothing on stdout
+/// and none of the three files written. Returns stderr.
+fn solve_fails_env(dir: &Path, args: &[&str], env: &[(&str, &Path)], code: i32) -> String {
+    let (out, trace, plan) = (
+        dir.join("out.json"),
+        dir.join("trace.json"),
+        dir.join("plan.txt"),
+    );
+    let mut full: Vec<&str> = args.to_vec();
+    full.extend(["--out", s(&out), "--trace", s(&trace), "--plan", s(&plan)]);
+    let o = bin_env(&full, env);
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(code), "eph-solve {full:?}: {err}");
+    assert!(o.stdout.is_empty(), "{full:?}: stdout not empty");
+    assert!(err.starts_with("error: "), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    // clap's own messages (exit 2 too) end in a usage line or a --help hint instead.
+    if !err.contains("Usage:") && !err.contains("try '--help'") {
+        assert!(err.contains("\n  fix: "), "{full:?}: no fix line: {err}");
+    }
+    for p in [&out, &trace, &plan] {
+        assert!(!p.exists(), "{full:?} wrote {}", p.display());
+    }
+    err
+}
+
+fn solve_fails(dir: &Path, args: &[&str], code: i32) -> String {
+    solve_fails_env(dir, args, &[], code)
+}
+
+/// A folder holding the 3x4 map `m.map` and a two-agent scen `s.scen` on it (the reference has
+/// no step cap for 3x4, so solves need --max-steps).
+fn tiny(case: &str) -> (PathBuf, PathBuf) {
+    let dir = tmp(case);
+    std::fs::write(dir.join("m.map"), MAP).unwrap();
+    let scen = dir.join("s.scen");
+    std::fs::write(
+        &scen,
+        "version 1\n0\tm.map\t4\t3\t0\t0\t3\t2\t5\n0\tm.map\t4\t3\t3\t0\t0\t2\t5\n",
+    )
+    .unwrap();
+    (dir, scen)
+}
+
+fn repo(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
+}
+
+/// Input files the solve command reads, each broken in one way: exit 2, file and line named,
+/// nothing written.
+#[test]
+fn solve_rejects_bad_input_files_with_exit_2_and_writes_nothing() {
+    let (dir, scen) = tiny("solve-files");
+    let w = |name: &str, body: &[u8]| {
+        let p = dir.join(name);
+        std::fs::write(&p, body).unwrap();
+        p
+    };
+    let sc = s(&scen).to_string();
+    let nonutf8 = w("u.scen", b"version 1\n0\tm.map\t4\t3\t0\t\xe90\t3\t2\t5\n");
+    let empty_json = w("empty.json", b"");
+    let trunc_json = w(
+        "trunc.json",
+        br#"{"name":"x","map_height":1,"map_width":2,"max_steps":5,"grid":[".."],"instances":[{"starts":[[0,0]"#,
+    );
+    let huge_json = w(
+        "huge.json",
+        br#"{"name":"x","map_height":100000,"map_width":100000,"max_steps":5,"grid":[],"instances":[{"starts":[],"goals":[]}]}"#,
+    );
+    let big_coord = w(
+        "coord.json",
+        br#"{"name":"x","map_height":1,"map_width":2,"max_steps":5,"grid":[".."],"instances":[{"starts":[[0,99999999999]],"goals":[[0,1]]}]}"#,
+    );
+    let no_agents = w(
+        "none.json",
+        br#"{"name":"x","map_height":1,"map_width":2,"max_steps":5,"grid":[".."],"instances":[{"starts":[],"goals":[]}]}"#,
+    );
+    let dup_goal = w(
+        "dupgoal.json",
+        br#"{"name":"x","map_height":1,"map_width":3,"max_steps":5,"grid":["..."],"instances":[{"starts":[[0,0],[0,1]],"goals":[[0,2],[0,2]]}]}"#,
+    );
+    let unreach = w(
+        "unreach.json",
+        br#"{"name":"x","map_height":1,"map_width":3,"max_steps":5,"grid":[".@."],"instances":[{"starts":[[0,0]],"goals":[[0,2]]}]}"#,
+    );
+    let letters = w(
+        "letter.json",
+        br#"{"name":"x","map_height":1,"map_width":3,"max_steps":5,"grid":[".#."],"instances":[{"starts":[[0,0]],"goals":[[0,2]]}]}"#,
+    );
+    let rows = w(
+        "rows.json",
+        br#"{"name":"x","map_height":2,"map_width":3,"max_steps":5,"grid":["..."],"instances":[{"starts":[[0,0]],"goals":[[0,2]]}]}"#,
+    );
+    let starts_type = w(
+        "type.json",
+        br#"{"name":"x","map_height":1,"map_width":3,"max_steps":5,"grid":["..."],"instances":[{"starts":"0,0","goals":[[0,2]]}]}"#,
+    );
+    let missing = dir.join("missing.scen");
+    let a_dir = dir.join("a-folder.scen");
+    std::fs::create_dir_all(&a_dir).unwrap();
+    let m3 = ["--max-steps", "3"];
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (vec!["--scen", s(&missing)], "missing.scen: cannot read file: No such file"),
+        (vec!["--scen", s(&a_dir)], "a-folder.scen: cannot read file"),
+        (vec!["--scen", &sc, "--map", "/nonexistent/m.map"], "/nonexistent/m.map: cannot read file"),
+        (vec!["--instances", "/nonexistent/t.json", "--index", "0"], "/nonexistent/t.json: cannot read file"),
+        (vec!["--scen", s(&nonutf8)], "u.scen:2:15: file is not UTF-8 text (byte 0xe9)"),
+        (vec!["--instances", s(&empty_json), "--index", "0"], "empty.json:1:1: file is empty; expected a EPH test-set JSON file"),
+        (vec!["--instances", s(&trunc_json), "--index", "0"], "trunc.json:1:98: invalid test-set JSON: EOF while parsing a list"),
+        (vec!["--instances", s(&huge_json), "--index", "0"], "huge.json: map_height 100000 x map_width 100000 is not a valid map size"),
+        (vec!["--instances", s(&big_coord), "--index", "0"], "instances[0]: agent 0's start (row 0, col -2147483648) is outside the 1x2 grid"),
+        (vec!["--instances", s(&no_agents), "--index", "0"], "instances[0]: the instance has no agents"),
+        (vec!["--instances", s(&dup_goal), "--index", "0"], "instances[0]: agents 0 and 1 have the same goal (row 0, col 2)"),
+        (vec!["--instances", s(&unreach), "--index", "0"], "agent 0's goal (row 0, col 2) cannot be reached from its start (row 0, col 0)"),
+        (vec!["--instances", s(&letters), "--index", "0"], "letter.json: grid[0] character 2 is '#', not a map letter"),
+        (vec!["--instances", s(&rows), "--index", "0"], "rows.json: grid has 1 rows, expected map_height 2"),
+        (vec!["--instances", s(&starts_type), "--index", "0"], "type.json:1:98: invalid test-set JSON: invalid type: string \"0,0\", expected a sequence"),
+        (vec!["--instances", s(&unreach), "--index", "7"], "--index 7 is out of range: "),
+    ];
+    for (mut args, want) in cases {
+        args.extend(m3);
+        let err = solve_fails(&dir, &args, 2);
+        assert!(err.contains(want), "{args:?}\n got: {err}\nwant: {want}");
+    }
+}
+
+/// Scen and map defects not covered by `malformed_scen_and_map_files_exit_2_with_locations`.
+#[test]
+fn more_malformed_scen_and_map_files() {
+    let line = |x: &str| format!("version 1\n{x}\n");
+    let good = "0\tm.map\t4\t3\t0\t0\t3\t2\t5";
+    let cases: Vec<Case> = vec![
+        (
+            "toomanycols",
+            line("0\tm.map\t4\t3\t0\t0\t3\t2\t5\t9"),
+            MAP.as_bytes(),
+            &[],
+            "s.scen:2:23: too many fields: found 10, expected 9",
+        ),
+        (
+            "spaces",
+            line("0 m.map 4 3 0 0 3 2 5"),
+            MAP.as_bytes(),
+            &[],
+            "separated by spaces; the format needs TABs",
+        ),
+        (
+            "noversion",
+            format!("{good}\n"),
+            MAP.as_bytes(),
+            &[],
+            "s.scen:1:1: expected the first line 'version 1'",
+        ),
+        (
+            "nonnum-opt",
+            line("0\tm.map\t4\t3\t0\t0\t3\t2\tfive"),
+            MAP.as_bytes(),
+            &[],
+            "s.scen:2:21: field 9 (optimal length) 'five' is not a number ≥ 0",
+        ),
+        (
+            "neg",
+            line("0\tm.map\t4\t3\t0\t0\t-3\t2\t5"),
+            MAP.as_bytes(),
+            &[],
+            "s.scen:2:17: field 7 (goal x) '-3' is not a whole number ≥ 0",
+        ),
+        (
+            "goal-oob-x",
+            line("0\tm.map\t4\t3\t0\t0\t4\t2\t5"),
+            MAP.as_bytes(),
+            &[],
+            "s.scen:2:17: agent 0's goal (x 4, y 2) is outside the 4 x 3 map",
+        ),
+        (
+            "huge-coord",
+            line("0\tm.map\t4\t3\t0\t0\t99999999999\t2\t5"),
+            MAP.as_bytes(),
+            &[],
+            "s.scen:2:17: field 7 (goal x) '99999999999' is far too large",
+        ),
+        (
+            "start-blocked",
+            line("0\tm.map\t4\t3\t1\t1\t3\t2\t5"),
+            MAP.as_bytes(),
+            &[],
+            "s.scen:2:13: agent 0's start (x 1, y 1) is on a blocked cell",
+        ),
+        (
+            "dupgoal",
+            format!("version 1\n{good}\n0\tm.map\t4\t3\t1\t0\t3\t2\t5\n"),
+            MAP.as_bytes(),
+            &[],
+            "s.scen:3:17: agent 1's goal (x 3, y 2) is also the goal on line 2",
+        ),
+        (
+            "height",
+            line("0\tm.map\t4\t9\t0\t0\t3\t2\t5"),
+            MAP.as_bytes(),
+            &[],
+            "s.scen:2:11: the scen says the map is 4 wide and 9 high",
+        ),
+        (
+            "twomaps",
+            format!("version 1\n{good}\n0\tother.map\t4\t3\t1\t0\t3\t0\t5\n"),
+            MAP.as_bytes(),
+            &[],
+            "s.scen:3:3: this line names map 'other.map' but line 2 names 'm.map'",
+        ),
+        (
+            "scen-utf8",
+            b"version 1\n0\tm.map\t4\t3\t0\t0\t3\t2\t5\xc3\n"
+                .iter()
+                .map(|&b| b as char)
+                .collect(),
+            MAP.as_bytes(),
+            &[],
+            "s.scen:2:",
+        ),
+        (
+            "maprowlong",
+            line(good),
+            b"type octile\nheight 3\nwidth 4\nmap\n....\n.@@..\n....\n",
+            &[],
+            "m.map:6:5: map row 1 is longer than the width 4 (5 characters)",
+        ),
+        (
+            "maptype",
+            line(good),
+            b"type hex\nheight 3\nwidth 4\nmap\n....\n.@@.\n....\n",
+            &[],
+            "m.map:1:6: map type 'hex' is not supported",
+        ),
+        (
+            "mapnomap",
+            line(good),
+            b"type octile\nheight 3\nwidth 4\n....\n.@@.\n....\n",
+            &[],
+            "m.map:4:1: expected the header line 'map', found '....'",
+        ),
+        (
+            "maptwice",
+            line(good),
+            b"type octile\nheight 3\nheight 3\nmap\n",
+            &[],
+            "m.map:3:1: 'height' given twice (first on line 2)",
+        ),
+        (
+            "mapspace",
+            line(good),
+            b"type octile\nheight 3\nwidth 4\nmap\n....\n. @.\n....\n",
+            &[],
+            "m.map:6:2: ' ' is not a map cell letter",
+        ),
+        (
+            "maphuge",
+            line(good),
+            b"type octile\nheight 99999999999999999999999\nwidth 4\nmap\n",
+            &[],
+            "m.map:2:8: height '99999999999999999999999' is far too large",
+        ),
+        (
+            "mapwide",
+            line(good),
+            b"type octile\nheight 1\nwidth 16777217\nmap\n",
+            &[],
+            "m.map:3:1: map size 1 x 16777217 is larger than the limit",
+        ),
+        (
+            "agents-many",
+            line(good),
+            MAP.as_bytes(),
+            &["--agents", "18446744073709551615"],
+            "asked for 18446744073709551615 agents but the scenario has only 1 lines",
+        ),
+    ];
+    for (case, scen, map, extra, want) in cases {
+        // "scen-utf8" is built from bytes: write it raw.
+        let scen_bytes: Vec<u8> = if case == "scen-utf8" {
+            scen.chars().map(|c| c as u8).collect()
+        } else {
+            scen.into_bytes()
+        };
+        let err = scen_case(case, &[("s.scen", &scen_bytes), ("m.map", map)], extra);
+        assert!(
+            err.contains(want),
+            "case {case}:\n got: {err}\nwant: {want}"
+        );
+    }
+}
+
+/// An absurd map header is refused before anything is allocated, at once.
+#[test]
+fn absurd_sizes_fail_fast() {
+    let dir = tmp("absurd");
+    let map = dir.join("m.map");
+    let scen = dir.join("s.scen");
+    std::fs::write(
+        &scen,
+        "version 1\n0\tm.map\t100000\t100000\t0\t0\t3\t2\t5\n",
+    )
+    .unwrap();
+    let mut body = b"type octile\nheight 100000\nwidth 100000\nmap\n".to_vec();
+    body.extend(std::iter::repeat_n(b'.', 100_000));
+    body.push(b'\n');
+    std::fs::write(&map, body).unwrap();
+    let started = std::time::Instant::now();
+    let err = solve_fails(&dir, &["--scen", s(&scen), "--max-steps", "5"], 2);
+    assert!(
+        err.contains(
+            "m.map:3:1: map size 100000 x 100000 is larger than the limit of 16777216 cells"
+        ),
+        "{err}"
+    );
+    assert!(
+        started.elapsed().as_secs_f64() < 5.0,
+        "took {:?}",
+        started.elapsed()
+    );
+    // In memory: the per-goal fields of 4096 x 4096 cells x 200 agents (16 GB) are refused
+    // before they are allocated.
+    let starts: Vec<Pos> = (0..200).map(|i| Pos::new(0, i)).collect();
+    let goals: Vec<Pos> = (0..200).map(|i| Pos::new(4095, i)).collect();
+    let started = std::time::Instant::now();
+    let e = Problem::from_grid("big", Grid::open(4096, 4096), starts, goals).unwrap_err();
+    assert!(matches!(e, Error::Instance { .. }), "{e:?}");
+    let m = e.to_string();
+    assert!(
+        m.contains("200 agents on a 4096x4096 map need 15.6 GiB of per-goal fields"),
+        "{m}"
+    );
+    assert!(m.contains("the limit of 8.0 GiB"), "{m}");
+    assert!(started.elapsed().as_secs_f64() < 5.0);
+    assert_eq!(MAX_MEMORY_BYTES, 8 << 30);
+}
+
+/// Arguments that do not fit together, or do not fit the instance: exit 2, nothing written.
+#[test]
+fn invalid_flag_combinations_exit_2() {
+    let (dir, scen) = tiny("flags");
+    let sc = s(&scen).to_string();
+    let ts = testsets()[0].clone();
+    let ts = s(&ts).to_string();
+    let here = dir.join("same.json");
+    let nodir = "/nonexistent-dir/out.json".to_string();
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["--scen", &sc],
+            "the map is 3x4: the reference has no step cap for it",
+        ),
+        (
+            vec!["--scen", &sc, "--max-steps", "0"],
+            "the step cap must be at least 1",
+        ),
+        (
+            vec!["--scen", &sc, "--max-steps", "5", "--threads", "0"],
+            "the thread count must be at least 1",
+        ),
+        (
+            vec!["--scen", &sc, "--max-steps", "5", "--member", "15"],
+            "--member 15 does not exist: eph-structured has 15 members",
+        ),
+        (
+            vec![
+                "--scen",
+                &sc,
+                "--max-steps",
+                "5",
+                "--tau",
+                "0,1",
+                "--rho",
+                "3",
+                "--member",
+                "2",
+            ],
+            "--member 2 does not exist: tau x rho grid has 2 members",
+        ),
+        (
+            vec!["--scen", &sc, "--max-steps", "5", "--agents", "0"],
+            "--agents 0: an instance needs at least one agent",
+        ),
+        (
+            vec!["--scen", &sc, "--max-steps", "5", "--agents", "3"],
+            "asked for 3 agents but the scenario has only 2 lines",
+        ),
+        (
+            vec![
+                "--scen",
+                &sc,
+                "--max-steps",
+                "5",
+                "--tau",
+                "3",
+                "--rho",
+                "3",
+            ],
+            "--tau 3 is not an A* type",
+        ),
+        (
+            vec![
+                "--scen",
+                &sc,
+                "--max-steps",
+                "5",
+                "--tau",
+                "1",
+                "--rho",
+                "0",
+            ],
+            "--rho 0 is out of range",
+        ),
+        (
+            vec![
+                "--scen",
+                &sc,
+                "--max-steps",
+                "5",
+                "--tau",
+                "1",
+                "--rho",
+                "65",
+            ],
+            "--rho 65 is out of range",
+        ),
+        (
+            vec!["--scen", &sc, "--max-steps", "1000000000000"],
+            "needs up to 223517.4 GiB of trajectories, more than the limit of 8.0 GiB",
+        ),
+        // clap's own checks.
+        (
+            vec!["--scen", &sc, "--instances", &ts, "--index", "0"],
+            "cannot be used with",
+        ),
+        (
+            vec!["--scen", &sc, "--max-steps", "5", "--tau", "0"],
+            "--rho",
+        ),
+        (
+            vec!["--scen", &sc, "--max-steps", "5", "--rho", "3"],
+            "--tau",
+        ),
+        (
+            vec!["--scen", &sc, "--max-steps", "5", "--aep", "off"],
+            "--tau",
+        ),
+        (
+            vec![
+                "--scen",
+                &sc,
+                "--max-steps",
+                "5",
+                "--ensemble",
+                "eph-random",
+                "--tau",
+                "1",
+                "--rho",
+                "3",
+            ],
+            "cannot be used with",
+        ),
+        (
+            vec!["--instances", &ts, "--index", "0", "--agents", "3"],
+            "cannot be used with",
+        ),
+        (vec!["--instances", &ts], "--index"),
+        (vec!["--scen", &sc, "--index", "0"], "cannot be used with"),
+        (vec!["--max-steps", "5"], "--scen"),
+        (
+            vec!["--scen", &sc, "--threads", "two"],
+            "invalid value 'two' for '--threads <N>'",
+        ),
+        (
+            vec!["--scen", &sc, "--max-steps", "many"],
+            "invalid value 'many' for '--max-steps <T>'",
+        ),
+        (
+            vec!["--scen", &sc, "--ensemble", "best"],
+            "invalid value 'best' for '--ensemble",
+        ),
+        (
+            vec!["--scen", &sc, "--frobnicate"],
+            "unexpected argument '--frobnicate'",
+        ),
+    ];
+    for (args, want) in cases {
+        let err = solve_fails(&dir, &args, 2);
+        assert!(err.contains(want), "{args:?}\n got: {err}\nwant: {want}");
+    }
+    // Output paths are checked before any work.
+    let o = bin(&["--scen", &sc, "--max-steps", "5", "--out", &nodir]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("--out /nonexistent-dir/out.json: the folder /nonexistent-dir does not exist"),
+        "{err}"
+    );
+    let o = bin(&["--scen", &sc, "--max-steps", "5", "--out", s(&dir)]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("is a folder"), "{err}");
+    let o = bin(&[
+        "--scen",
+        &sc,
+        "--max-steps",
+        "5",
+        "--out",
+        s(&here),
+        "--plan",
+        s(&here),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(2), "{err}");
+    assert!(err.contains("--out and --plan both name"), "{err}");
+    assert!(!here.exists());
+}
+
+/// The library reports the same problems as typed errors, without a model.
+#[test]
+fn library_errors_are_typed() {
+    let p = Pos::new;
+    let g = || Grid::new(1, 3, vec![false, true, false]);
+    let instance_err = |r: eph::Result<Problem>, want: &str| {
+        let e = r.expect_err(want);
+        assert!(matches!(e, Error::Instance { .. }), "{e:?}");
+        assert!(e.to_string().contains(want), "{e}\nwant: {want}");
+    };
+    instance_err(Problem::from_grid("t", g(), vec![], vec![]), "no agents");
+    instance_err(
+        Problem::from_grid("t", g(), vec![p(0, 0)], vec![]),
+        "1 starts but 0 goals",
+    );
+    instance_err(
+        Problem::from_grid("t", g(), vec![p(0, 5)], vec![p(0, 0)]),
+        "agent 0's start (row 0, col 5) is outside the 1x3 grid",
+    );
+    instance_err(
+        Problem::from_grid("t", g(), vec![p(0, 0)], vec![p(0, 1)]),
+        "agent 0's goal (row 0, col 1) is on an obstacle",
+    );
+    instance_err(
+        Problem::from_grid("t", g(), vec![p(0, 0), p(0, 0)], vec![p(0, 0), p(0, 2)]),
+        "agents 0 and 1 have the same start",
+    );
+    instance_err(
+        Problem::from_grid("t", g(), vec![p(0, 0)], vec![p(0, 2)]),
+        "cannot be reached",
+    );
+    let ok = Problem::from_grid("t", Grid::open(1, 3), vec![p(0, 0)], vec![p(0, 2)]).unwrap();
+    instance_err(
+        ok.with_starts(vec![p(0, 7)]),
+        "agent 0's start (row 0, col 7) is outside",
+    );
+    instance_err(
+        ok.with_starts(vec![p(0, 0), p(0, 1)]),
+        "2 starts but 1 goals",
+    );
+
+    let usage = |o: SolveOptions, want: &str| {
+        let e = Planner::check(&ok, &o).expect_err(want);
+        assert!(matches!(e, Error::Usage { .. }), "{e:?}");
+        assert!(e.to_string().contains(want), "{e}\nwant: {want}");
+    };
+    let base = || SolveOptions::for_problem(&ok);
+    usage(base(), "the reference has no step cap for it");
+    usage(base().max_steps(0), "at least 1");
+    usage(base().max_steps(8).threads(0), "thread count");
+    usage(
+        base().max_steps(8).only_member(15),
+        "member 15 does not exist: the ensemble has 15 members",
+    );
+    let mut none = base().max_steps(8);
+    none.members.clear();
+    usage(none, "no members");
+    usage(base().max_steps(usize::MAX), "of trajectories");
+    assert_eq!(
+        Planner::check(&ok, &base().max_steps(8).threads(1000)).unwrap(),
+        8
+    );
+
+    // Parse errors carry the location as data.
+    let dir = tmp("lib-parse");
+    std::fs::write(
+        dir.join("m.map"),
+        "type octile\nheight 1\nwidth 2\nmap\n.x\n",
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("s.scen"),
+        "version 1\n0\tm.map\t2\t1\t0\t0\t1\t0\t1\n",
+    )
+    .unwrap();
+    let e = Problem::load(&Source::Scen {
+        path: dir.join("s.scen"),
+        agents: None,
+        map: None,
+    })
+    .unwrap_err();
+    match &e {
+        Error::Parse { at, message, fix } => {
+            assert_eq!(
+                (at.path.as_path(), at.line, at.column),
+                (dir.join("m.map").as_path(), 5, 2)
+            );
+            assert!(
+                message.contains("'x' is not a map cell letter"),
+                "{message}"
+            );
+            assert!(!fix.is_empty());
+        }
+        other => panic!("{other:?}"),
+    }
+    let e = Problem::load(&Source::TestSet {
+        path: dir.join("none.json"),
+        index: 0,
+    })
+    .unwrap_err();
+    assert!(matches!(e, Error::Io { .. }), "{e:?}");
+    let e = Planner::load(dir.join("none.onnx")).unwrap_err();
+    assert!(matches!(e, Error::Model { .. }), "{e:?}");
+}
+
+/// Tiny ONNX models written as protobuf bytes by hand (no Python, no fixtures): the contract's
+/// interface wired with Identity/Less nodes, and variants that break it in one way each.
+mod onnx {
+    pub const FLOAT: i64 = 1;
+    pub const INT64: i64 = 7;
+    pub const BOOL: i64 = 9;
+    pub const DOUBLE: i64 = 11;
+
+    fn varint(out: &mut Vec<u8>, mut v: u64) {
+        loop {
+            let b = (v & 0x7f) as u8;
+            v >>= 7;
+            if v == 0 {
+                out.push(b);
+                return;
+            }
+            out.push(b | 0x80);
+        }
+    }
+
+    fn int(out: &mut Vec<u8>, field: u64, v: i64) {
+        varint(out, field << 3);
+        varint(out, v as u64);
+    }
+
+    fn bytes(out: &mut Vec<u8>, field: u64, b: &[u8]) {
+        varint(out, (field << 3) | 2);
+        varint(out, b.len() as u64);
+        out.extend_from_slice(b);
+    }
+
+    /// A graph input or output: name, element type, dims ("N,6,9,9": numbers are fixed, names
+    /// symbolic).
+    #[derive(Clone)]
+    pub struct Io(pub String, pub i64, pub String);
+
+    pub struct Node {
+        pub op: &'static str,
+        pub inputs: Vec<String>,
+        pub outputs: Vec<String>,
+    }
+
+    pub struct Model {
+        pub inputs: Vec<Io>,
+        pub outputs: Vec<Io>,
+        pub nodes: Vec<Node>,
+        pub metadata: Vec<(String, String)>,
+    }
+
+    fn io(name: &str, ty: i64, dims: &str) -> Io {
+        Io(name.into(), ty, dims.into())
+    }
+
+    fn node(op: &'static str, inputs: &[&str], output: &str) -> Node {
+        Node {
+            op,
+            inputs: inputs.iter().map(|s| s.to_string()).collect(),
+            outputs: vec![output.into()],
+        }
+    }
+
+    impl Model {
+        /// Follows the contract (models/README.md) with hidden size 4: `q = last_act`,
+        /// `hidden_out = hidden`, `comm = pass_agent < pass_agent` (all false).
+        pub fn contract() -> Model {
+            Model {
+                inputs: vec![
+                    io("obs", FLOAT, "N,6,9,9"),
+                    io("last_act", FLOAT, "N,5"),
+                    io("hidden", FLOAT, "N,4"),
+                    io("pass_agent", INT64, "K"),
+                    io("pass_other", INT64, "K"),
+                    io("pass_cell", INT64, "K"),
+                    io("self_pass", INT64, "N"),
+                ],
+                outputs: vec![
+                    io("q", FLOAT, "N,5"),
+                    io("hidden_out", FLOAT, "N,4"),
+                    io("comm", BOOL, "K"),
+                ],
+                nodes: vec![
+                    node("Identity", &["last_act"], "q"),
+                    node("Identity", &["hidden"], "hidden_out"),
+                    node("Less", &["pass_agent", "pass_agent"], "comm"),
+                ],
+                metadata: vec![],
+            }
+        }
+
+        pub fn input(&mut self, name: &str) -> &mut Io {
+            self.inputs.iter_mut().find(|i| i.0 == name).unwrap()
+        }
+
+        pub fn output(&mut self, name: &str) -> &mut Io {
+            self.outputs.iter_mut().find(|i| i.0 == name).unwrap()
+        }
+
+        pub fn encode(&self) -> Vec<u8> {
+            let value_info = |v: &Io| {
+                let mut shape = Vec::new();
+                for d in v.2.split(',') {
+                    let mut dim = Vec::new();
+                    match d.parse::<i64>() {
+                        Ok(n) => int(&mut dim, 1, n),
+                        Err(_) => bytes(&mut dim, 2, d.as_bytes()),
+                    }
+                    bytes(&mut shape, 1, &dim);
+                }
+                let mut tensor = Vec::new();
+                int(&mut tensor, 1, v.1);
+                bytes(&mut tensor, 2, &shape);
+                let mut ty = Vec::new();
+                bytes(&mut ty, 1, &tensor);
+                let mut out = Vec::new();
+                bytes(&mut out, 1, v.0.as_bytes());
+                bytes(&mut out, 2, &ty);
+                out
+            };
+            let mut graph = Vec::new();
+            for (k, n) in self.nodes.iter().enumerate() {
+                let mut nb = Vec::new();
+                for i in &n.inputs {
+                    bytes(&mut nb, 1, i.as_bytes());
+                }
+                for o in &n.outputs {
+                    bytes(&mut nb, 2, o.as_bytes());
+                }
+                bytes(&mut nb, 3, format!("n{k}").as_bytes());
+                bytes(&mut nb, 4, n.op.as_bytes());
+                bytes(&mut graph, 1, &nb);
+            }
+            bytes(&mut graph, 2, b"contract-test");
+            for i in &self.inputs {
+                bytes(&mut graph, 11, &value_info(i));
+            }
+            for o in &self.outputs {
+                bytes(&mut graph, 12, &value_info(o));
+            }
+            let mut model = Vec::new();
+            int(&mut model, 1, 8); // ir_version
+            bytes(&mut model, 2, b"eph tests/inputs.rs");
+            bytes(&mut model, 7, &graph);
+            let mut opset = Vec::new();
+            bytes(&mut opset, 1, b"");
+            int(&mut opset, 2, 18);
+            bytes(&mut model, 8, &opset);
+            for (k, v) in &self.metadata {
+                let mut e = Vec::new();
+                bytes(&mut e, 1, k.as_bytes());
+                bytes(&mut e, 2, v.as_bytes());
+                bytes(&mut model, 14, &e);
+            }
+            model
+        }
+    }
+}
+
+/// Models that are not ONNX, or break the contract in one way each: exit 3, the problem named,
+/// nothing written. The contract-following hand-made model solves (positive control).
+#[test]
+fn bad_models_exit_3_and_a_minimal_contract_model_runs() {
+    use onnx::{Model, BOOL, DOUBLE, INT64};
+    let (dir, scen) = tiny("models");
+    let sc = s(&scen).to_string();
+    let write = |name: &str, body: &[u8]| {
+        let p = dir.join(name);
+        std::fs::write(&p, body).unwrap();
+        p
+    };
+    let good = write("good.onnx", &Model::contract().encode());
+    let mut variants: Vec<(&str, Model, &str)> = Vec::new();
+    let mut m = Model::contract();
+    m.input("obs").0 = "observations".into();
+    variants.push(("name", m, "does not follow the eph ONNX contract: missing input `obs`; unexpected input `observations`"));
+    let mut m = Model::contract();
+    m.input("obs").1 = DOUBLE;
+    variants.push(("dtype", m, "input `obs` has element type"));
+    let mut m = Model::contract();
+    m.input("obs").2 = "N,6,9,8".into();
+    variants.push(("shape", m, "input `obs` dimension 3 is 8, expected 9"));
+    let mut m = Model::contract();
+    m.input("self_pass").2 = "N,1".into();
+    variants.push(("rank", m, "input `self_pass` has rank 2, expected 1"));
+    let mut m = Model::contract();
+    m.outputs.pop();
+    m.nodes.pop();
+    variants.push(("no-comm", m, "missing output `comm`"));
+    let mut m = Model::contract();
+    m.nodes[2] = onnx::Node {
+        op: "Identity",
+        inputs: vec!["pass_agent".into()],
+        outputs: vec!["comm".into()],
+    };
+    m.output("comm").1 = INT64;
+    variants.push(("comm-type", m, "output `comm` has element type"));
+    let mut m = Model::contract();
+    m.input("hidden").2 = "N,H".into();
+    m.output("hidden_out").2 = "N,H".into();
+    variants.push(("hidden", m, "the hidden size is unknown"));
+    let mut m = Model::contract();
+    m.inputs.push(onnx::Io("extra".into(), BOOL, "N".into()));
+    variants.push(("extra", m, "unexpected input `extra`"));
+
+    let mut files: Vec<(PathBuf, &str)> = vec![
+        (
+            write("text.onnx", b"this is not a model\n"),
+            "ONNX Runtime cannot load it: ",
+        ),
+        (
+            write("empty.onnx", b""),
+            "the file is empty, not an ONNX model",
+        ),
+        (
+            write(
+                "cut.onnx",
+                &std::fs::read(repo("models/eph.onnx")).unwrap()[..4096],
+            ),
+            "ONNX Runtime cannot load it: ",
+        ),
+        (
+            dir.join("missing.onnx"),
+            "cannot read the file: No such file",
+        ),
+        (dir.clone(), "cannot read the file"),
+    ];
+    for (name, m, want) in &variants {
+        files.push((write(&format!("{name}.onnx"), &m.encode()), want));
+    }
+    for (model, want) in &files {
+        let err = solve_fails(
+            &dir,
+            &["--scen", &sc, "--max-steps", "4", "--model", s(model)],
+            3,
+        );
+        assert!(
+            err.starts_with(&format!("error: model {}: ", model.display())),
+            "{err}"
+        );
+        assert!(
+            err.contains(want),
+            "{}\n got: {err}\nwant: {want}",
+            model.display()
+        );
+        // The library reports the same as Error::Model.
+        let e = Planner::load(model).unwrap_err();
+        assert!(matches!(e, Error::Model { .. }), "{e:?}");
+        assert!(e.to_string().contains(want), "{e}");
+    }
+
+    // Positive controls: the hand-made model follows the contract, with a fixed hidden size or
+    // with `eph.hidden_size` metadata, and solves.
+    let mut m = Model::contract();
+    m.input("hidden").2 = "N,H".into();
+    m.output("hidden_out").2 = "N,H".into();
+    m.metadata.push(("eph.hidden_size".into(), "4".into()));
+    let meta = write("meta.onnx", &m.encode());
+    for model in [&good, &meta] {
+        let planner = Planner::load(model).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(planner.model().hidden_size(), 4);
+        let out = dir.join("good-out.json");
+        let _ = std::fs::remove_file(&out);
+        let o = bin(&[
+            "--scen",
+            &sc,
+            "--max-steps",
+            "8",
+            "--model",
+            s(model),
+            "--out",
+            s(&out),
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(matches!(o.status.code(), Some(0 | 1)), "{err}");
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+        assert_eq!(v["num_agents"], 2);
+        assert_eq!(v["members"].as_array().unwrap().len(), 15);
+    }
+}
+
+/// Builds a stand-in ONNX Runtime library with `rustc`: it exports `OrtGetApiBase` (reporting
+/// `version`) when `version` is given, nothing useful otherwise.
+fn fake_ort(dir: &Path, version: Option<&str>) -> PathBuf {
+    let src = dir.join("fake_ort.rs");
+    let body = match version {
+        Some(v) => format!(
+            r#"#[repr(C)]
+pub struct OrtApiBase {{
+    get_api: extern "C" fn(u32) -> *const u8,
+    get_version_string: extern "C" fn() -> *const u8,
+}}
+extern "C" fn get_api(_version: u32) -> *const u8 {{ std::ptr::null() }}
+extern "C" fn get_version_string() -> *const u8 {{ b"{v}\0".as_ptr() }}
+static BASE: OrtApiBase = OrtApiBase {{ get_api, get_version_string }};
+#[no_mangle]
+pub extern "C" fn OrtGetApiBase() -> *const OrtApiBase {{ &BASE }}
+"#
+        ),
+        None => "#[no_mangle]\npub extern \"C\" fn not_onnxruntime() -> u32 { 7 }\n".into(),
+    };
+    std::fs::write(&src, body).unwrap();
+    let lib = dir.join(format!("libfake-ort-{}.so", version.unwrap_or("none")));
+    let rustc = std::env::var_os("RUSTC").unwrap_or_else(|| "rustc".into());
+    let o = Command::new(rustc)
+        .args([
+            "--edition",
+            "2021",
+            "--crate-type",
+            "cdylib",
+            "-C",
+            "opt-level=0",
+            "-o",
+        ])
+        .arg(&lib)
+        .arg(&src)
+        .output()
+        .expect("run rustc");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    lib
+}
+
+/// A missing, broken or too old ONNX Runtime library: exit 3 with the library named, nothing
+/// written. (ONNX Runtime is loaded once per process, so each case is its own subprocess.)
+#[test]
+fn bad_onnx_runtime_library_exits_3() {
+    let (dir, scen) = tiny("ort");
+    let sc = s(&scen).to_string();
+    let text = dir.join("libonnxruntime.so");
+    std::fs::write(&text, "not a library\n").unwrap();
+    let named_old = dir.join("libonnxruntime.so.1.20.0");
+    std::fs::write(&named_old, "not a library either\n").unwrap();
+    let old = fake_ort(&dir, Some("1.20.0"));
+    let other = fake_ort(&dir, None);
+    let missing = dir.join("nowhere/libonnxruntime.so.1.31.1");
+    let cases: Vec<(&Path, String)> = vec![
+        (
+            &missing,
+            format!(
+                "$ORT_DYLIB_PATH is {}, which is not a file",
+                missing.display()
+            ),
+        ),
+        (
+            &dir,
+            format!("$ORT_DYLIB_PATH is {}, which is not a file", dir.display()),
+        ),
+        (
+            &text,
+            format!("cannot load {}: failed to load from", text.display()),
+        ),
+        (
+            &named_old,
+            format!(
+                "{} is ONNX Runtime 1.20.0, but eph needs 1.31 or newer",
+                named_old.display()
+            ),
+        ),
+        (
+            &old,
+            "expected version >= '1.31.x', but got '1.20.0'".into(),
+        ),
+        (&other, "does not export `OrtGetApiBase`".into()),
+    ];
+    for (lib, want) in &cases {
+        let err = solve_fails_env(
+            &dir,
+            &["--scen", &sc, "--max-steps", "4"],
+            &[("ORT_DYLIB_PATH", lib)],
+            3,
+        );
+        assert!(err.starts_with("error: ONNX Runtime: "), "{err}");
+        assert!(
+            err.contains(want),
+            "{}\n got: {err}\nwant: {want}",
+            lib.display()
+        );
+        assert!(err.contains("fix: install it with"), "{err}");
+    }
+}
+
+/// The same input gives byte-identical solution, trace and plan files for --threads 1, 2 and 4
+/// and across repeated runs (members share nothing; ONNX Runtime runs one intra-op thread).
+#[test]
+fn solve_output_is_byte_identical_across_thread_counts_and_runs() {
+    let scen = repo("maps/random-40-demo.scen");
+    let mut first: Option<Vec<Vec<u8>>> = None;
+    for (run, threads) in ["1", "2", "4", "4", "1"].iter().enumerate() {
+        let dir = tmp(&format!("determinism-{run}"));
+        let files = [
+            dir.join("out.json"),
+            dir.join("trace.json"),
+            dir.join("plan.txt"),
+        ];
+        let o = bin(&[
+            "--scen",
+            s(&scen),
+            "--agents",
+            "12",
+            "--max-steps",
+            "40",
+            "--threads",
+            threads,
+            "--out",
+            s(&files[0]),
+            "--trace",
+            s(&files[1]),
+            "--plan",
+            s(&files[2]),
+        ]);
+        assert!(
+            matches!(o.status.code(), Some(0 | 1)),
+            "{}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let bytes: Vec<Vec<u8>> = files.iter().map(|f| std::fs::read(f).unwrap()).collect();
+        match &first {
+            None => {
+                let v: serde_json::Value = serde_json::from_slice(&bytes[0]).unwrap();
+                assert_eq!(v["members"].as_array().unwrap().len(), 22);
+                first = Some(bytes);
+            }
+            Some(want) => {
+                for (k, (a, b)) in want.iter().zip(&bytes).enumerate() {
+                    assert!(
+                        a == b,
+                        "run {run} (--threads {threads}): {} differs",
+                        files[k].display()
+                    );
+                }
+            }
+        }
+    }
+    // The library, one planner reused (pooled sessions, per-goal fields shared by a re-plan),
+    // gives the same bytes as the command line.
+    let want = &first.unwrap()[0];
+    let planner = Planner::load(repo("models/eph.onnx")).unwrap();
+    let problem = Problem::load(&Source::Scen {
+        path: scen,
+        agents: Some(12),
+        map: None,
+    })
+    .unwrap();
+    let moved = problem
+        .with_starts(problem.instance().starts.clone())
+        .unwrap();
+    for (p, threads) in [(&problem, 3), (&moved, 1), (&problem, 2)] {
+        let o = planner
+            .solve(
+                p,
+                &SolveOptions::for_problem(p).max_steps(40).threads(threads),
+            )
+            .unwrap();
+        let got = serde_json::to_string(&o.solution).unwrap();
+        assert!(
+            got.as_bytes() == &want[..],
+            "library solve (threads {threads}) differs from the CLI's"
+        );
+    }
+}

@@ -100,7 +100,6 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         threads: args.threads,
     };
     // Check the arguments against the instance before the (slower) model load.
-    Planner::step_cap(&problem, &options)?;
     if let Some(k) = args.member.filter(|&k| k >= options.members.len()) {
         return Err(Error::usage(
             format!(
@@ -110,6 +109,12 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
             format!("give --member 0..={}", options.members.len() - 1),
         ));
     }
+    Planner::check(&problem, &options)?;
+    super::check_outputs(&[
+        ("--out", args.out.as_deref()),
+        ("--trace", args.trace.as_deref()),
+        ("--plan", args.plan.as_deref()),
+    ])?;
     let planner = Planner::load(args.model.clone().unwrap_or_else(default_model))?;
     let outcome = planner.solve(&problem, &options)?;
     let solution = &outcome.solution;
@@ -172,5 +177,5 @@ fn to_json<T: serde::Serialize>(v: &T) -> Result<String> {
 }
 
 fn write(path: &Path, text: &str) -> Result<()> {
-    std::fs::write(path, text).map_err(|e| Error::io(path, e))
+    std::fs::write(path, text).map_err(|e| Error::write(path, e))
 }

@@ -128,12 +128,12 @@ impl Generated {
 
     /// Writes `DIR/NAME.map` and `DIR/NAME.scen` (creating `DIR`), returning both paths.
     pub fn write(&self, dir: &Path, name: &str) -> Result<(PathBuf, PathBuf)> {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        std::fs::create_dir_all(dir).map_err(|e| Error::write(dir, e))?;
         let map_path = dir.join(format!("{name}.map"));
         let scen_path = dir.join(format!("{name}.scen"));
-        std::fs::write(&map_path, map_text(&self.grid)).map_err(|e| Error::io(&map_path, e))?;
+        std::fs::write(&map_path, map_text(&self.grid)).map_err(|e| Error::write(&map_path, e))?;
         let scen = self.scen_text(&format!("{name}.map"));
-        std::fs::write(&scen_path, scen).map_err(|e| Error::io(&scen_path, e))?;
+        std::fs::write(&scen_path, scen).map_err(|e| Error::write(&scen_path, e))?;
         Ok((map_path, scen_path))
     }
 }

@@ -47,8 +47,15 @@ impl OnnxModel {
         let path = path.as_ref().to_path_buf();
         super::runtime::ensure()?;
         let bytes: Arc<[u8]> = std::fs::read(&path)
-            .map_err(|e| Error::io(&path, e))?
+            .map_err(|e| Error::Model {
+                path: path.clone(),
+                message: format!("cannot read the file: {e}"),
+                fix: "check the --model path (default: models/eph.onnx of the repository)".into(),
+            })?
             .into();
+        if bytes.is_empty() {
+            return Err(model_error(&path, "the file is empty, not an ONNX model"));
+        }
         let session = build_session(&path, &bytes)?;
         let hidden = check_contract(&path, &session)?;
         Ok(OnnxModel {

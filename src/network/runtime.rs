@@ -1,8 +1,9 @@
 //! Finding and starting ONNX Runtime, once per process.
 //!
 //! ort is built with `load-dynamic`: nothing is downloaded at build time, and the shared library
-//! comes from the `onnxruntime` pip wheel. Search order: `$ORT_DYLIB_PATH`, a repo-local `.ort/`
-//! folder (filled by [`INSTALL_HINT`]), then the `onnxruntime` package of `python3`.
+//! comes from the `onnxruntime` pip wheel. Search order: `$ORT_DYLIB_PATH` (when set, it must name
+//! a file: there is no fallback), a repo-local `.ort/` folder (filled by [`INSTALL_HINT`]), then
+//! the `onnxruntime` package of `python3`.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -33,6 +34,17 @@ pub fn ensure() -> Result<&'static Path> {
 /// The library path and the process-wide environment, loading them on first use.
 pub fn environment() -> Result<(&'static Path, &'static ort::environment::Environment)> {
     let r = RUNTIME.get_or_init(|| {
+        // An explicit $ORT_DYLIB_PATH that names no file is an error, not a reason to fall back
+        // silently to another library.
+        if let Some(p) = std::env::var_os("ORT_DYLIB_PATH").filter(|p| !p.is_empty()) {
+            let p = PathBuf::from(p);
+            if !p.is_file() {
+                return Err(format!(
+                    "$ORT_DYLIB_PATH is {}, which is not a file",
+                    p.display()
+                ));
+            }
+        }
         let candidates = candidates();
         let lib = candidates
             .iter()
@@ -68,7 +80,7 @@ pub fn environment() -> Result<(&'static Path, &'static ort::environment::Enviro
 /// Every place we look, in order.
 fn candidates() -> Vec<PathBuf> {
     let mut out = Vec::new();
-    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH") {
+    if let Some(p) = std::env::var_os("ORT_DYLIB_PATH").filter(|p| !p.is_empty()) {
         out.push(PathBuf::from(p));
     }
     let mut roots: Vec<PathBuf> = Vec::new();

@@ -20,7 +20,11 @@ pub fn free_of_live_agents(grid: &Grid, pos: &[Pos], goals: &[Pos], rho: u32, ou
             live[grid.index(*p)] = true;
         }
     }
-    let rho = rho as i32;
+    // Guard: the window is clipped at the map border, so any rho beyond the larger side gives the
+    // same answer as that side; clamping keeps `p.row ± rho` far from i32 overflow for any u32
+    // rho (library callers can pass anything; the CLI allows 1..=64).
+    let side = grid.height().max(grid.width()).min(i32::MAX as usize / 4);
+    let rho = rho.min(side as u32) as i32;
     let (h, w) = (grid.height() as i32, grid.width() as i32);
     for (a, &p) in pos.iter().enumerate() {
         let rows = (p.row - rho).max(0)..=(p.row + rho).min(h - 1);
