@@ -145,6 +145,9 @@ fn write_fix(e: &std::io::Error) -> &'static str {
         NotFound => "create the folder first, or write somewhere else",
         PermissionDenied => "write to a folder you have permission to write to",
         IsADirectory => "give a file name, not a folder",
+        AlreadyExists | NotADirectory => {
+            "a file is in the way of a folder on the path: choose another path"
+        }
         _ => "check the path and the free disk space",
     }
 }

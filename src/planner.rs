@@ -1,11 +1,22 @@
 //! The library's front door: load a model once, describe a problem, solve it as often as needed.
 //!
-//! ```no_run
+//! - [`Problem`]: an instance checked for validity plus its per-goal data, from files
+//!   ([`Problem::load`]) or memory ([`Problem::from_grid`]); [`Problem::with_starts`] re-plans.
+//! - [`Planner`]: the model and its ONNX Runtime sessions, loaded once ([`Planner::load`]),
+//!   shared by every [`Planner::solve`] (also across threads).
+//! - [`SolveOptions`]: which ensemble or member, the step cap, threads; [`Planner::check`]
+//!   validates them without solving.
+//! - [`Outcome`]: the validated solution and every member's run.
+//!
+//! Every function here returns a typed [`Error`] instead of panicking on bad input.
+//!
+//! ```
 //! use eph::planner::{Planner, Problem, SolveOptions};
 //! use eph::{Grid, Pos};
 //!
 //! # fn main() -> eph::Result<()> {
-//! let planner = Planner::load("models/eph.onnx")?;            // once
+//! # let model = concat!(env!("CARGO_MANIFEST_DIR"), "/models/eph.onnx");
+//! let planner = Planner::load(model)?; // once, e.g. "models/eph.onnx"
 //! let grid = Grid::open(12, 12);
 //! let problem = Problem::from_grid(
 //!     "demo",
@@ -15,6 +26,9 @@
 //! )?;
 //! let outcome = planner.solve(&problem, &SolveOptions::for_problem(&problem).max_steps(64))?;
 //! println!("success {} in {} steps", outcome.solution.success, outcome.solution.makespan);
+//! for (member, run) in outcome.members.iter().zip(&outcome.runs) {
+//!     println!("{}: success {}, {} steps", member.name(), run.success, run.steps);
+//! }
 //! // A fleet manager re-plans from new positions; the per-goal fields are reused.
 //! let moved = problem.with_starts(vec![Pos::new(1, 0), Pos::new(10, 11)])?;
 //! let again = planner.solve(&moved, &SolveOptions::for_problem(&moved).max_steps(64))?;
@@ -32,6 +46,7 @@ use crate::ensemble::{
 };
 use crate::error::{Error, Result};
 use crate::grid::{Grid, Pos};
+use crate::instance::movingai::MAX_MAP_CELLS;
 use crate::instance::{Instance, Source};
 use crate::network::{OnnxModel, SessionPool};
 use crate::observe::distance::UNREACHABLE;
@@ -40,7 +55,8 @@ use crate::record::StepObserver;
 use crate::solution::validate::validate;
 use crate::solution::Solution;
 
-/// A checked instance plus the per-goal data every solve of it needs.
+/// A checked instance plus the per-goal data every solve of it needs (computed once, shared by
+/// every solve and by [`Problem::with_starts`]; cloning is cheap).
 #[derive(Clone, Debug)]
 pub struct Problem {
     instance: Instance,
@@ -51,10 +67,17 @@ pub struct Problem {
 impl Problem {
     /// Checks that every goal is reachable and computes the per-goal fields (one BFS per goal).
     ///
-    /// Fails with [`Error::Instance`] when a goal cannot be reached from its start, or when the
-    /// fields would take more than [`MAX_MEMORY_BYTES`] (5 bytes per agent and cell), before
-    /// allocating them.
+    /// Fails with [`Error::Instance`] when a goal cannot be reached from its start, when the map
+    /// has more than [`MAX_MAP_CELLS`] cells (the readers' limit), or when the fields would take
+    /// more than [`MAX_MEMORY_BYTES`] (5 bytes per agent and cell), before allocating them.
     pub fn new(instance: Instance) -> Result<Problem> {
+        let (h, w) = (instance.grid.height(), instance.grid.width());
+        if instance.grid.len() > MAX_MAP_CELLS {
+            return Err(Error::instance(
+                format!("the {h}x{w} map has more than the limit of {MAX_MAP_CELLS} cells"),
+                "use a smaller map",
+            ));
+        }
         let cells = instance.grid.len() as u64;
         let agents = instance.num_agents() as u64;
         let need = cells.saturating_mul(agents).saturating_mul(5);
@@ -97,11 +120,17 @@ impl Problem {
     }
 
     /// An in-memory problem: a grid, and one start and goal per agent (agent order matters).
+    /// Errors ([`Error::Instance`]): no agents, different numbers of starts and goals, a start
+    /// or goal off the grid or on an obstacle, two agents sharing a start or a goal, a goal that
+    /// cannot be reached, a problem too large for [`MAX_MEMORY_BYTES`]. An agent may start on
+    /// its goal. The step cap is not known for custom maps: give [`SolveOptions::max_steps`].
     pub fn from_grid(name: &str, grid: Grid, starts: Vec<Pos>, goals: Vec<Pos>) -> Result<Problem> {
         Problem::new(Instance::new(name, Arc::new(grid), starts, goals)?)
     }
 
-    /// A problem from files (MovingAI scen, or an EPH test set).
+    /// A problem from files (MovingAI scen, or an EPH test set). Errors: [`Error::Io`] for
+    /// unreadable files, [`Error::Parse`] with file, line and column for malformed ones, and
+    /// the instance errors of [`Problem::from_grid`].
     pub fn load(source: &Source) -> Result<Problem> {
         Problem::new(source.load()?)
     }
@@ -115,10 +144,12 @@ impl Problem {
         Problem::with_fields(instance, self.fields.clone())
     }
 
+    /// The instance: grid, starts, goals, and the file's step cap if it had one.
     pub fn instance(&self) -> &Instance {
         &self.instance
     }
 
+    /// The per-goal distance fields and observation bits.
     pub fn fields(&self) -> &GoalFields {
         &self.fields
     }
@@ -168,6 +199,7 @@ impl SolveOptions {
         SolveOptions::preset(default_preset(problem.instance()))
     }
 
+    /// One of the reference's two ensembles, all members, the instance's step cap, all cores.
     pub fn preset(preset: Preset) -> SolveOptions {
         SolveOptions {
             members: preset.members(),
@@ -177,16 +209,19 @@ impl SolveOptions {
         }
     }
 
+    /// Sets the step cap (at least 1).
     pub fn max_steps(mut self, t: usize) -> SolveOptions {
         self.max_steps = Some(t);
         self
     }
 
+    /// Sets the number of worker threads (at least 1; more than the members are not used).
     pub fn threads(mut self, n: usize) -> SolveOptions {
         self.threads = Some(n);
         self
     }
 
+    /// Runs member `k` of `members` only.
     pub fn only_member(mut self, k: usize) -> SolveOptions {
         self.only_member = Some(k);
         self
@@ -214,28 +249,35 @@ pub struct Outcome {
     pub runs: Vec<MemberRun>,
     /// Position of the selected run in `runs`.
     pub selected_run: usize,
+    /// The step cap the members ran with.
     pub max_steps: usize,
+    /// Wall-clock time of the ensemble run.
     pub elapsed: Duration,
 }
 
-/// A loaded model and its reusable ONNX Runtime sessions.
+/// A loaded model and its reusable ONNX Runtime sessions. `Send + Sync`: share one planner
+/// (e.g. in an `Arc`) between threads; concurrent solves borrow separate sessions.
 #[derive(Debug)]
 pub struct Planner {
     sessions: SessionPool,
 }
 
 impl Planner {
-    /// Loads and checks an ONNX model (contract: `models/README.md`).
+    /// Loads and checks an ONNX model (contract: `models/README.md`). Errors: [`Error::Runtime`]
+    /// when ONNX Runtime cannot be found or loaded, [`Error::Model`] when the file is missing,
+    /// not ONNX, or breaks the contract (names, element types, shapes).
     pub fn load(model: impl AsRef<Path>) -> Result<Planner> {
         Ok(Planner::new(OnnxModel::load(model)?))
     }
 
+    /// A planner for an already loaded model.
     pub fn new(model: OnnxModel) -> Planner {
         Planner {
             sessions: SessionPool::new(model),
         }
     }
 
+    /// The model this planner runs.
     pub fn model(&self) -> &OnnxModel {
         self.sessions.model()
     }

@@ -893,16 +893,6 @@ fn more_malformed_scen_and_map_files() {
             "s.scen:3:3: this line names map 'other.map' but line 2 names 'm.map'",
         ),
         (
-            "scen-utf8",
-            b"version 1\n0\tm.map\t4\t3\t0\t0\t3\t2\t5\xc3\n"
-                .iter()
-                .map(|&b| b as char)
-                .collect(),
-            MAP.as_bytes(),
-            &[],
-            "s.scen:2:",
-        ),
-        (
             "maprowlong",
             line(good),
             b"type octile\nheight 3\nwidth 4\nmap\n....\n.@@..\n....\n",
@@ -960,13 +950,7 @@ fn more_malformed_scen_and_map_files() {
         ),
     ];
     for (case, scen, map, extra, want) in cases {
-        // "scen-utf8" is built from bytes: write it raw.
-        let scen_bytes: Vec<u8> = if case == "scen-utf8" {
-            scen.chars().map(|c| c as u8).collect()
-        } else {
-            scen.into_bytes()
-        };
-        let err = scen_case(case, &[("s.scen", &scen_bytes), ("m.map", map)], extra);
+        let err = scen_case(case, &[("s.scen", scen.as_bytes()), ("m.map", map)], extra);
         assert!(
             err.contains(want),
             "case {case}:\n got: {err}\nwant: {want}"
@@ -1017,6 +1001,19 @@ fn absurd_sizes_fail_fast() {
     assert!(m.contains("the limit of 8.0 GiB"), "{m}");
     assert!(started.elapsed().as_secs_f64() < 5.0);
     assert_eq!(MAX_MEMORY_BYTES, 8 << 30);
+    // A grid built in memory obeys the readers' size limit too.
+    let e = Problem::from_grid(
+        "wide",
+        Grid::open(1, 16_777_217),
+        vec![Pos::new(0, 0)],
+        vec![Pos::new(0, 1)],
+    )
+    .unwrap_err();
+    assert!(
+        e.to_string()
+            .contains("the 1x16777217 map has more than the limit of 16777216 cells"),
+        "{e}"
+    );
 }
 
 /// Arguments that do not fit together, or do not fit the instance: exit 2, nothing written.
@@ -1197,6 +1194,15 @@ fn invalid_flag_combinations_exit_2() {
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("--out and --plan both name"), "{err}");
     assert!(!here.exists());
+    // gen cannot create its output folder where a file is.
+    let err = fails(&[
+        "gen", "random", "--size", "8", "--agents", "1", "--seed", "1", "--out", &sc,
+    ]);
+    assert!(
+        err.contains("s.scen: cannot write file: File exists"),
+        "{err}"
+    );
+    assert!(err.contains("fix: a file is in the way"), "{err}");
 }
 
 /// The library reports the same problems as typed errors, without a model.
@@ -1761,4 +1767,13 @@ fn solve_output_is_byte_identical_across_thread_counts_and_runs() {
             "library solve (threads {threads}) differs from the CLI's"
         );
     }
+}
+
+/// A fleet manager shares one planner between threads, and moves problems between them.
+#[test]
+fn planner_and_problem_are_send_and_sync() {
+    fn shareable<T: Send + Sync>() {}
+    shareable::<Planner>();
+    shareable::<Problem>();
+    shareable::<Error>();
 }

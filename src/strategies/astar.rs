@@ -224,6 +224,9 @@ impl Astar {
             cell: goal_i as u32,
         });
 
+        // Bound: a cell is expanded at most once (`closed`) and pushed only on a strict
+        // improvement by an expanding neighbour (5 entries in NEIGHBOURS, stay included), so at
+        // most 5·cells + 1 pushes, and as many pops; `seq` (u32) stays below 5·MAX_MAP_CELLS.
         while let Some(OpenEntry { cell, .. }) = self.open.pop() {
             let n = cell as usize;
             if self.closed[n] == gen {

@@ -68,6 +68,7 @@ impl Group {
     }
 
     fn insert_sorted(&mut self, id: u32) {
+        // Bound: `i` starts at `len` ≤ 4 and only falls.
         let mut i = self.len;
         while i > 0 && self.ids[i - 1] > id {
             self.ids[i] = self.ids[i - 1];
@@ -214,6 +215,8 @@ pub(crate) fn swaps_stay(
     movers: &mut Movers,
     forced: &mut [bool],
 ) {
+    // Bound: every restart first removes mover `a` (and its partner) from `movers`, so there are
+    // at most N restarts of an O(N) scan.
     'scan: loop {
         for i in 0..movers.list.len() {
             let a = movers.list[i] as usize;
@@ -249,6 +252,9 @@ pub(crate) fn shared_cells_stay(
     movers: &mut Movers,
     forced: &mut [bool],
 ) {
+    // Bound: `a` itself is in the group (it stands on or next to `next[a]`), so every restart
+    // removes at least one mover (`a`, or a mover among `ids[1..]` when all sharers move): at
+    // most N restarts of an O(N) scan.
     'scan: loop {
         for i in 0..movers.list.len() {
             let a = movers.list[i] as usize;

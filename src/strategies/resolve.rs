@@ -15,7 +15,7 @@
 //! - G: (only if a cell is still shared) remaining vertex conflicts → lowest index moves.
 //!
 //! Every scan pass is O(N): "who stands on `next[a]`" and "who else aims at `next[a]`" are
-//! answered in O(1) by a cell → agent index of the current positions ([`Occupancy`]), because any
+//! answered in O(1) by a cell → agent index of the current positions (`Occupancy`), because any
 //! agent aiming at a cell stands on it or next to it.
 
 use std::fmt;
@@ -157,6 +157,7 @@ impl Resolver {
                 continue;
             }
             let initial = act[a];
+            // Guard: at most 5 iterations (`count > 4` restores the first action and stops).
             let mut count = 0;
             while !grid.is_free(pos[a].step(act[a])) {
                 count += 1;
@@ -178,6 +179,8 @@ impl Resolver {
         // Phase C: swaps by Q. `t` is whoever currently stands on next[a]; an agent that re-chose
         // stay matches itself (t == a) and, the comparison being a tie, is re-chosen again
         // (quirk 1).
+        // Bound: at most 11N re-choices before the scan finds no swap, or a re-choice that
+        // changes nothing, which returns `Stuck` (proof at [`Stuck`]).
         'swap: loop {
             for i in 0..self.movers.list.len() {
                 let a = self.movers.list[i] as usize;
@@ -208,6 +211,7 @@ impl Resolver {
         }
 
         // Phase D: vertex conflicts by Q. The pass counter is checked before each pass.
+        // Guard: at most VERTEX_PASS_LIMIT passes of O(N); phases E–G settle what is left.
         let mut passes = 0;
         'vertex: loop {
             passes += 1;
