@@ -1350,6 +1350,8 @@ mod onnx {
         pub op: &'static str,
         pub inputs: Vec<String>,
         pub outputs: Vec<String>,
+        /// Integer attributes, e.g. `("axis", 0)`.
+        pub ints: Vec<(&'static str, i64)>,
     }
 
     pub struct Model {
@@ -1363,11 +1365,12 @@ mod onnx {
         Io(name.into(), ty, dims.into())
     }
 
-    fn node(op: &'static str, inputs: &[&str], output: &str) -> Node {
+    pub fn node(op: &'static str, inputs: &[&str], output: &str) -> Node {
         Node {
             op,
             inputs: inputs.iter().map(|s| s.to_string()).collect(),
             outputs: vec![output.into()],
+            ints: vec![],
         }
     }
 
@@ -1439,6 +1442,13 @@ mod onnx {
                 }
                 bytes(&mut nb, 3, format!("n{k}").as_bytes());
                 bytes(&mut nb, 4, n.op.as_bytes());
+                for (name, v) in &n.ints {
+                    let mut at = Vec::new();
+                    bytes(&mut at, 1, name.as_bytes());
+                    int(&mut at, 3, *v);
+                    int(&mut at, 20, 2); // AttributeType INT
+                    bytes(&mut nb, 5, &at);
+                }
                 bytes(&mut graph, 1, &nb);
             }
             bytes(&mut graph, 2, b"contract-test");
@@ -1498,11 +1508,7 @@ fn bad_models_exit_3_and_a_minimal_contract_model_runs() {
     m.nodes.pop();
     variants.push(("no-comm", m, "missing output `comm`"));
     let mut m = Model::contract();
-    m.nodes[2] = onnx::Node {
-        op: "Identity",
-        inputs: vec!["pass_agent".into()],
-        outputs: vec!["comm".into()],
-    };
+    m.nodes[2] = onnx::node("Identity", &["pass_agent"], "comm");
     m.output("comm").1 = INT64;
     variants.push(("comm-type", m, "output `comm` has element type"));
     let mut m = Model::contract();
@@ -1776,4 +1782,60 @@ fn planner_and_problem_are_send_and_sync() {
     shareable::<Planner>();
     shareable::<Problem>();
     shareable::<Error>();
+}
+
+/// Models that follow the contract but misbehave at run time: NaN or infinite Q-values still give
+/// a valid plan (exit 0 or 1, validated), outputs of the wrong size are a model error (exit 3).
+#[test]
+fn misbehaving_models_never_give_invalid_plans() {
+    use onnx::{node, Model};
+    let dir = tmp("misbehaving");
+    let scen = repo("maps/random-40-demo.scen");
+    let sc = s(&scen).to_string();
+    let write = |name: &str, m: &Model| {
+        let p = dir.join(name);
+        std::fs::write(&p, m.encode()).unwrap();
+        p
+    };
+    // q = last_act / last_act: NaN everywhere at step 0, then NaN off the last action.
+    let mut nan = Model::contract();
+    nan.nodes[0] = node("Div", &["last_act", "last_act"], "q");
+    // q = 1 / last_act: +inf off the last action, 1 on it.
+    let mut inf = Model::contract();
+    inf.nodes[0] = node("Reciprocal", &["last_act"], "q");
+    for (name, m) in [("nan.onnx", &nan), ("inf.onnx", &inf)] {
+        let model = write(name, m);
+        let out = dir.join(format!("{name}.json"));
+        let o = bin(&[
+            "--scen",
+            &sc,
+            "--agents",
+            "24",
+            "--max-steps",
+            "24",
+            "--model",
+            s(&model),
+            "--out",
+            s(&out),
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(matches!(o.status.code(), Some(0 | 1)), "{name}: {err}");
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+        assert_eq!(v["members"].as_array().unwrap().len(), 22, "{name}");
+    }
+    // q = concat(last_act, last_act): 2N rows for N agents.
+    let mut wide = Model::contract();
+    wide.nodes[0] = node("Concat", &["last_act", "last_act"], "q");
+    wide.nodes[0].ints.push(("axis", 0));
+    let model = write("wide.onnx", &wide);
+    let err = solve_fails(
+        &dir,
+        &["--scen", &sc, "--agents", "3", "--model", s(&model)],
+        3,
+    );
+    assert!(
+        err.contains("output sizes q=30, hidden_out=12, comm="),
+        "{err}"
+    );
+    assert!(err.contains("do not match N=3"), "{err}");
 }
