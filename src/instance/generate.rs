@@ -128,12 +128,12 @@ impl Generated {
 
     /// Writes `DIR/NAME.map` and `DIR/NAME.scen` (creating `DIR`), returning both paths.
     pub fn write(&self, dir: &Path, name: &str) -> Result<(PathBuf, PathBuf)> {
-        std::fs::create_dir_all(dir).map_err(|e| Error::io(dir, e))?;
+        std::fs::create_dir_all(dir).map_err(|e| Error::write(dir, e))?;
         let map_path = dir.join(format!("{name}.map"));
         let scen_path = dir.join(format!("{name}.scen"));
-        std::fs::write(&map_path, map_text(&self.grid)).map_err(|e| Error::io(&map_path, e))?;
+        std::fs::write(&map_path, map_text(&self.grid)).map_err(|e| Error::write(&map_path, e))?;
         let scen = self.scen_text(&format!("{name}.map"));
-        std::fs::write(&scen_path, scen).map_err(|e| Error::io(&scen_path, e))?;
+        std::fs::write(&scen_path, scen).map_err(|e| Error::write(&scen_path, e))?;
         Ok((map_path, scen_path))
     }
 }
@@ -358,6 +358,7 @@ fn place_agents(grid: &Grid, n: usize, rng: &mut Rng) -> Result<(Vec<Pos>, Vec<P
 /// row-major order). Returns that region's size.
 fn keep_largest_region(h: usize, w: usize, blocked: &mut [bool]) -> usize {
     const NONE: u32 = u32::MAX;
+    let shape = Grid::open(h, w);
     let mut label = vec![NONE; h * w];
     let mut stack = Vec::new();
     let (mut best, mut best_size, mut next) = (NONE, 0usize, 0u32);
@@ -370,25 +371,12 @@ fn keep_largest_region(h: usize, w: usize, blocked: &mut [bool]) -> usize {
         stack.push(seed);
         while let Some(i) = stack.pop() {
             size += 1;
-            let (r, c) = (i / w, i % w);
-            let mut visit = |j: usize| {
+            shape.for_each_neighbour(i, |j| {
                 if !blocked[j] && label[j] == NONE {
                     label[j] = next;
                     stack.push(j);
                 }
-            };
-            if r > 0 {
-                visit(i - w);
-            }
-            if r + 1 < h {
-                visit(i + w);
-            }
-            if c > 0 {
-                visit(i - 1);
-            }
-            if c + 1 < w {
-                visit(i + 1);
-            }
+            });
         }
         if size > best_size {
             best = next;
