@@ -28,7 +28,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::ensemble::{
-    run_all, run_member, select, EnsembleOptions, MemberConfig, MemberRun, Preset,
+    run_all_profiled, run_member, select, Backend, Cut, EnsembleOptions, MemberConfig, MemberRun,
+    Preset, Profile,
 };
 use crate::error::{Error, Result};
 use crate::grid::{Grid, Pos};
@@ -131,6 +132,11 @@ pub struct SolveOptions {
     pub max_steps: Option<usize>,
     /// Worker threads (None = all cores).
     pub threads: Option<usize>,
+    /// Run every member to its own end instead of stopping the others once the selection is
+    /// decided (only changes the non-selected members' reported numbers).
+    pub full_ensemble: bool,
+    /// Return the best result found so far when this much time has passed (status "time limit").
+    pub time_limit: Option<Duration>,
 }
 
 impl SolveOptions {
@@ -145,6 +151,8 @@ impl SolveOptions {
             only_member: None,
             max_steps: None,
             threads: None,
+            full_ensemble: false,
+            time_limit: None,
         }
     }
 
@@ -160,6 +168,16 @@ impl SolveOptions {
 
     pub fn only_member(mut self, k: usize) -> SolveOptions {
         self.only_member = Some(k);
+        self
+    }
+
+    pub fn full_ensemble(mut self, full: bool) -> SolveOptions {
+        self.full_ensemble = full;
+        self
+    }
+
+    pub fn time_limit(mut self, limit: Duration) -> SolveOptions {
+        self.time_limit = Some(limit);
         self
     }
 }
@@ -187,12 +205,17 @@ pub struct Outcome {
     pub selected_run: usize,
     pub max_steps: usize,
     pub elapsed: Duration,
+    /// Where the time went.
+    pub profile: Profile,
+    /// The time limit cut at least one member.
+    pub time_limited: bool,
 }
 
 /// A loaded model and its reusable ONNX Runtime sessions.
 #[derive(Debug)]
 pub struct Planner {
     sessions: SessionPool,
+    backend: Backend,
 }
 
 impl Planner {
@@ -201,10 +224,29 @@ impl Planner {
         Ok(Planner::new(OnnxModel::load(model)?))
     }
 
+    /// A planner on the native engine where the model allows it (else ONNX Runtime).
     pub fn new(model: OnnxModel) -> Planner {
-        Planner {
-            sessions: SessionPool::new(model),
+        let sessions = SessionPool::new(model);
+        let backend = if sessions.native().is_ok() {
+            Backend::Native
+        } else {
+            Backend::Ort
+        };
+        Planner { sessions, backend }
+    }
+
+    /// Chooses the engine for solves and replays (fails if the native engine cannot run the
+    /// model).
+    pub fn with_backend(mut self, backend: Backend) -> Result<Planner> {
+        if backend == Backend::Native {
+            self.sessions.native()?;
         }
+        self.backend = backend;
+        Ok(self)
+    }
+
+    pub fn backend(&self) -> Backend {
+        self.backend
     }
 
     pub fn model(&self) -> &OnnxModel {
@@ -267,7 +309,7 @@ impl Planner {
         }
         let instance = problem.instance();
         let started = Instant::now();
-        let runs = run_all(
+        let (runs, profile) = run_all_profiled(
             instance,
             problem.fields(),
             &self.sessions,
@@ -275,8 +317,12 @@ impl Planner {
             &EnsembleOptions {
                 max_steps,
                 threads: options.threads,
+                full: options.full_ensemble,
+                time_limit: options.time_limit,
+                backend: self.backend,
             },
         )?;
+        let time_limited = runs.iter().any(|r| r.cut == Some(Cut::TimeLimit));
         let elapsed = started.elapsed();
         let chosen = select(&runs);
         let mut solution = Solution::new(
@@ -290,6 +336,9 @@ impl Planner {
         solution.selected_member = indices[chosen];
         for (m, &i) in solution.members.iter_mut().zip(&indices) {
             m.index = i;
+        }
+        if time_limited {
+            solution.status = "time limit";
         }
         if let Err(v) = validate(
             &instance.grid,
@@ -313,6 +362,8 @@ impl Planner {
             selected_run: chosen,
             max_steps,
             elapsed,
+            profile,
+            time_limited,
         })
     }
 
@@ -325,6 +376,20 @@ impl Planner {
         max_steps: usize,
         observer: &mut dyn StepObserver,
     ) -> Result<MemberRun> {
+        if self.backend == Backend::Native {
+            let mut policy = crate::network::native::NativePolicy::new(
+                self.sessions.native()?,
+                problem.fields(),
+            );
+            return run_member(
+                problem.instance(),
+                problem.fields(),
+                member,
+                max_steps,
+                &mut policy,
+                observer,
+            );
+        }
         let mut session = self.sessions.get()?;
         let mut policy = session.policy();
         run_member(

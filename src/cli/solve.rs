@@ -52,6 +52,20 @@ pub struct SolveArgs {
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
 
+    /// Keep every member running to its own end (default: stop the others once the selection is
+    /// decided; their status is then "not needed").
+    #[arg(long)]
+    pub full_ensemble: bool,
+
+    /// Return the best plan found so far after this many seconds (status "time limit").
+    #[arg(long, value_name = "SECONDS")]
+    pub time_limit: Option<f64>,
+
+    /// Network engine: native (default; shared work, lockstep ensemble) or ort (ONNX Runtime, one
+    /// Run per member and step).
+    #[arg(long, value_enum)]
+    pub backend: Option<eph::ensemble::Backend>,
+
     /// Write the solution JSON here.
     #[arg(long, value_name = "FILE.json")]
     pub out: Option<PathBuf>,
@@ -98,6 +112,8 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         only_member: args.member,
         max_steps: args.max_steps,
         threads: args.threads,
+        full_ensemble: args.full_ensemble,
+        time_limit: time_limit(args.time_limit)?,
     };
     // Check the arguments against the instance before the (slower) model load.
     Planner::step_cap(&problem, &options)?;
@@ -110,7 +126,10 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
             format!("give --member 0..={}", options.members.len() - 1),
         ));
     }
-    let planner = Planner::load(args.model.clone().unwrap_or_else(default_model))?;
+    let mut planner = Planner::load(args.model.clone().unwrap_or_else(default_model))?;
+    if let Some(b) = args.backend {
+        planner = planner.with_backend(b)?;
+    }
     let outcome = planner.solve(&problem, &options)?;
     let solution = &outcome.solution;
     let chosen = &outcome.members[outcome.selected_run];
@@ -162,6 +181,18 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
     } else {
         Outcome::Unsolved
     })
+}
+
+/// `--time-limit SECONDS` as a duration (positive and finite).
+pub fn time_limit(seconds: Option<f64>) -> Result<Option<std::time::Duration>> {
+    match seconds {
+        None => Ok(None),
+        Some(s) if s.is_finite() && s > 0.0 => Ok(Some(std::time::Duration::from_secs_f64(s))),
+        Some(s) => Err(Error::usage(
+            format!("--time-limit {s} is not a positive number of seconds"),
+            "give e.g. --time-limit 2.5",
+        )),
+    }
 }
 
 fn to_json<T: serde::Serialize>(v: &T) -> Result<String> {

@@ -1,16 +1,31 @@
-//! The ensemble: every member rolls out independently (in parallel, one ONNX session per worker
-//! thread), and the result is chosen exactly as the reference does (spec §6).
+//! The ensemble: every member rolls out, and the result is chosen exactly as the reference does
+//! (spec §6).
+//!
+//! Two drivers give the same selection:
+//! - [`Backend::Native`] (default): members advance in **lockstep**, one step at a time together,
+//!   and one batched native network step serves all live members (identical work is shared, see
+//!   `network::native`). After the first step `t` at which some member has succeeded, the
+//!   selection is decided (the lowest index among the members that succeeded at `t`: every other
+//!   member could only succeed later), so the others stop there and are reported as
+//!   [`Cut::NotNeeded`] with their state after `t` steps. `full` keeps every member running to its
+//!   own end.
+//! - [`Backend::Ort`]: every member rolls out independently on its own ONNX Runtime session, in
+//!   parallel (the original engine, kept as a reference and for networks the native engine does
+//!   not support); always the full ensemble.
 
 pub mod config;
 pub mod member;
 
+use std::time::{Duration, Instant};
+
 use rayon::prelude::*;
 
 pub use config::{tau_rho_grid, AepChoice, MemberConfig, Preset};
-pub use member::{run_member, MemberRun, Stopped};
+pub use member::{run_member, Cut, MemberRun, MemberState, Stopped};
 
 use crate::error::{Error, Result};
 use crate::instance::Instance;
+use crate::network::native::{Evaluator, NetStats, Slot};
 use crate::network::SessionPool;
 use crate::observe::GoalFields;
 use crate::record::NoObserver;
@@ -25,6 +40,17 @@ pub fn select(runs: &[MemberRun]) -> usize {
         .map_or(0, |(i, _)| i)
 }
 
+/// Which engine computes the network.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Backend {
+    /// The native engine with shared work, lockstep ensemble and early stop.
+    #[default]
+    Native,
+    /// One ONNX Runtime `Run` per member and step, members independent (full ensemble).
+    Ort,
+}
+
 /// How an ensemble runs.
 #[derive(Clone, Debug)]
 pub struct EnsembleOptions {
@@ -32,10 +58,41 @@ pub struct EnsembleOptions {
     pub max_steps: usize,
     /// Worker threads (None = rayon's global pool, i.e. all cores).
     pub threads: Option<usize>,
+    /// Run every member to its own end (no lockstep early stop).
+    pub full: bool,
+    /// Stop all members when this much time has passed (members then carry [`Cut::TimeLimit`]).
+    pub time_limit: Option<Duration>,
+    pub backend: Backend,
+}
+
+impl EnsembleOptions {
+    /// Defaults: all cores, early stop, no time limit, native backend.
+    pub fn new(max_steps: usize) -> EnsembleOptions {
+        EnsembleOptions {
+            max_steps,
+            threads: None,
+            full: false,
+            time_limit: None,
+            backend: Backend::Native,
+        }
+    }
+}
+
+/// Where the time of a solve went (seconds, summed over members where they ran in parallel).
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct Profile {
+    /// Wall time of the whole ensemble.
+    pub wall: f64,
+    /// In the network (wall time of the batched steps; summed per member for ort).
+    pub network: f64,
+    /// In the decision loops of the members (A*, resolution, AEP, bookkeeping), summed.
+    pub strategies: f64,
+    /// Network work counters (native backend).
+    pub net: NetStats,
 }
 
 /// Runs every member and returns the runs in member order. Results do not depend on the thread
-/// count: members share nothing mutable (each borrows its own session from `sessions`).
+/// count.
 pub fn run_all(
     instance: &Instance,
     fields: &GoalFields,
@@ -43,24 +100,25 @@ pub fn run_all(
     members: &[MemberConfig],
     options: &EnsembleOptions,
 ) -> Result<Vec<MemberRun>> {
-    let work = || -> Result<Vec<MemberRun>> {
-        members
-            .par_iter()
-            .map(|config| {
-                let mut session = sessions.get()?;
-                let mut policy = session.policy();
-                run_member(
-                    instance,
-                    fields,
-                    config,
-                    options.max_steps,
-                    &mut policy,
-                    &mut NoObserver,
-                )
-            })
-            .collect()
+    run_all_profiled(instance, fields, sessions, members, options).map(|(r, _)| r)
+}
+
+/// [`run_all`], also returning where the time went.
+pub fn run_all_profiled(
+    instance: &Instance,
+    fields: &GoalFields,
+    sessions: &SessionPool,
+    members: &[MemberConfig],
+    options: &EnsembleOptions,
+) -> Result<(Vec<MemberRun>, Profile)> {
+    let started = Instant::now();
+    let work = || -> Result<(Vec<MemberRun>, Profile)> {
+        match options.backend {
+            Backend::Native => lockstep(instance, fields, sessions, members, options),
+            Backend::Ort => independent(instance, fields, sessions, members, options),
+        }
     };
-    match options.threads {
+    let mut out = match options.threads {
         None => work(),
         Some(t) => rayon::ThreadPoolBuilder::new()
             .num_threads(t.max(1))
@@ -72,7 +130,119 @@ pub fn run_all(
                 )
             })?
             .install(work),
+    }?;
+    out.1.wall = started.elapsed().as_secs_f64();
+    Ok(out)
+}
+
+fn lockstep(
+    instance: &Instance,
+    fields: &GoalFields,
+    sessions: &SessionPool,
+    members: &[MemberConfig],
+    options: &EnsembleOptions,
+) -> Result<(Vec<MemberRun>, Profile)> {
+    let started = Instant::now();
+    let deadline = options.time_limit.map(|d| started + d);
+    let mut eval = Evaluator::new(sessions.native()?);
+    let mut states: Vec<MemberState> = members
+        .iter()
+        .map(|c| MemberState::new(instance, fields, c, options.max_steps))
+        .collect();
+    let mut profile = Profile::default();
+    loop {
+        if !states.iter().any(MemberState::live) {
+            break;
+        }
+        if deadline.is_some_and(|d| Instant::now() >= d) {
+            for s in states.iter_mut().filter(|s| s.live()) {
+                s.cut(Cut::TimeLimit);
+            }
+            break;
+        }
+        let t0 = Instant::now();
+        {
+            let mut slots: Vec<Slot> = states
+                .iter_mut()
+                .filter(|s| s.live())
+                .map(|s| {
+                    let (pos, occupancy, last_act, hidden, out) = s.batch_parts();
+                    Slot {
+                        pos,
+                        occupancy,
+                        last_act,
+                        hidden,
+                        out,
+                    }
+                })
+                .collect();
+            eval.step(&instance.grid, fields, &mut slots)?;
+        }
+        profile.network += t0.elapsed().as_secs_f64();
+        states
+            .par_iter_mut()
+            .filter(|s| s.live())
+            .for_each(|s| s.advance(&mut NoObserver));
+        if !options.full {
+            // Anyone who succeeded did so at this step (else the loop had ended earlier).
+            if let Some(winner) = states.iter().position(MemberState::succeeded) {
+                let t = states[winner].steps();
+                for s in states.iter_mut().filter(|s| s.live()) {
+                    s.cut(Cut::NotNeeded {
+                        decided_at: t,
+                        by_member: winner,
+                    });
+                }
+                break;
+            }
+        }
     }
+    profile.strategies = states.iter().map(|s| s.strategy_seconds).sum();
+    profile.net = eval.stats.clone();
+    Ok((
+        states.into_iter().map(MemberState::finish).collect(),
+        profile,
+    ))
+}
+
+fn independent(
+    instance: &Instance,
+    fields: &GoalFields,
+    sessions: &SessionPool,
+    members: &[MemberConfig],
+    options: &EnsembleOptions,
+) -> Result<(Vec<MemberRun>, Profile)> {
+    let started = Instant::now();
+    let deadline = options.time_limit.map(|d| started + d);
+    let runs: Vec<(MemberRun, f64, f64)> = members
+        .par_iter()
+        .map(|config| {
+            let mut session = sessions.get()?;
+            let mut policy = session.policy();
+            let mut state = MemberState::new(instance, fields, config, options.max_steps);
+            use crate::network::Policy;
+            policy.reset(instance.num_agents());
+            let mut net = 0.0;
+            while state.live() {
+                if deadline.is_some_and(|d| Instant::now() >= d) {
+                    state.cut(Cut::TimeLimit);
+                    break;
+                }
+                let t0 = Instant::now();
+                state.network_step(&mut policy)?;
+                net += t0.elapsed().as_secs_f64();
+                state.advance(&mut NoObserver);
+            }
+            let strategies = state.strategy_seconds;
+            Ok((state.finish(), net, strategies))
+        })
+        .collect::<Result<_>>()?;
+    let profile = Profile {
+        network: runs.iter().map(|r| r.1).sum(),
+        strategies: runs.iter().map(|r| r.2).sum(),
+        ..Profile::default()
+    };
+    Ok((runs.into_iter().map(|r| r.0).collect(), profile))
 }
 
 #[cfg(test)]
@@ -87,6 +257,7 @@ mod tests {
             arrived: 0,
             trajectory: Vec::new(),
             stopped: None,
+            cut: None,
         }
     }
 

@@ -2,6 +2,7 @@
 //! selective-communication mask (spec §3). The graph itself lives in an ONNX file (see
 //! `models/README.md` for the contract); this module is the glue the contract asks of Rust.
 
+pub mod native;
 pub mod onnx;
 pub mod passes;
 pub mod runtime;

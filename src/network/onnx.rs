@@ -62,6 +62,11 @@ impl OnnxModel {
         &self.path
     }
 
+    /// The model file's bytes.
+    pub fn bytes(&self) -> &[u8] {
+        &self.bytes
+    }
+
     /// Hidden-state width of the network.
     pub fn hidden_size(&self) -> usize {
         self.hidden
@@ -217,6 +222,13 @@ pub struct OnnxPolicy<'s> {
     last_act: Vec<f32>,
 }
 
+impl OnnxPolicy<'_> {
+    /// The hidden state the next step starts from (`N × H`).
+    pub fn hidden(&self) -> &[f32] {
+        &self.hidden
+    }
+}
+
 impl Policy for OnnxPolicy<'_> {
     fn reset(&mut self, num_agents: usize) {
         self.hidden.clear();
@@ -296,6 +308,7 @@ impl Policy for OnnxPolicy<'_> {
 pub struct SessionPool {
     model: OnnxModel,
     free: std::sync::Mutex<Vec<OnnxSession>>,
+    native: std::sync::OnceLock<std::result::Result<Arc<super::native::NativeNet>, String>>,
 }
 
 /// A session borrowed from a [`SessionPool`]; goes back when dropped.
@@ -309,11 +322,25 @@ impl SessionPool {
         SessionPool {
             model,
             free: std::sync::Mutex::new(Vec::new()),
+            native: std::sync::OnceLock::new(),
         }
     }
 
     pub fn model(&self) -> &OnnxModel {
         &self.model
+    }
+
+    /// The native engine of this model (weights repacked once, on first use).
+    pub fn native(&self) -> Result<Arc<super::native::NativeNet>> {
+        let r = self
+            .native
+            .get_or_init(|| super::native::NativeNet::from_onnx(self.model.bytes()).map(Arc::new));
+        r.clone().map_err(|e| {
+            model_error(
+                self.model.path(),
+                format!("the native engine cannot use it: {e} (use the ort backend)"),
+            )
+        })
     }
 
     /// A free session, or a new one.

@@ -7,7 +7,7 @@ use std::fmt::Write as _;
 
 use serde::Serialize;
 
-use crate::ensemble::{MemberConfig, MemberRun, Stopped};
+use crate::ensemble::{Cut, MemberConfig, MemberRun, Stopped};
 use crate::grid::Pos;
 
 /// One member's line in the solution.
@@ -21,6 +21,12 @@ pub struct MemberSummary {
     pub num_comm: u64,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub stopped: Option<Stopped>,
+    /// "success", "step cap", "stopped" (see `stopped`), "not needed" (lockstep early stop:
+    /// another member's success decided the selection first) or "time limit".
+    pub status: &'static str,
+    /// Set with status "not needed".
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cut: Option<Cut>,
 }
 
 /// What `eph-solve --out` writes.
@@ -34,6 +40,9 @@ pub struct Solution {
     pub makespan: usize,
     pub sum_of_costs: usize,
     pub selected_member: usize,
+    /// "success", "no success", or "time limit" (the solve's time limit ran out; the plan is the
+    /// best found so far).
+    pub status: &'static str,
     /// Per agent, `[row, col]` at t = 0..=makespan.
     pub paths: Vec<Vec<[i32; 2]>>,
     pub members: Vec<MemberSummary>,
@@ -58,6 +67,11 @@ impl Solution {
             makespan: best.steps,
             sum_of_costs: sum_of_costs(&paths, goals),
             selected_member: selected,
+            status: if best.success {
+                "success"
+            } else {
+                "no success"
+            },
             paths: paths
                 .iter()
                 .map(|p| p.iter().map(|q| [q.row, q.col]).collect())
@@ -74,6 +88,8 @@ impl Solution {
                     arrived: r.arrived,
                     num_comm: r.num_comm,
                     stopped: r.stopped.clone(),
+                    status: member_status(r),
+                    cut: r.cut.filter(|c| *c != Cut::TimeLimit),
                 })
                 .collect(),
         }
@@ -85,6 +101,17 @@ impl Solution {
             .iter()
             .map(|p| p.iter().map(|&[r, c]| Pos::new(r, c)).collect())
             .collect()
+    }
+}
+
+/// A member's status word in the solution.
+pub fn member_status(r: &MemberRun) -> &'static str {
+    match (r.cut, &r.stopped) {
+        (Some(Cut::NotNeeded { .. }), _) => "not needed",
+        (Some(Cut::TimeLimit), _) => "time limit",
+        (None, Some(_)) => "stopped",
+        (None, None) if r.success => "success",
+        (None, None) => "step cap",
     }
 }
 

@@ -1,0 +1,913 @@
+//! The native evaluator: one network step for a batch of episodes (ensemble members), with the
+//! activation caches described in the module docs of `network::native`.
+
+use std::collections::HashMap;
+use std::hash::{BuildHasherDefault, Hash, Hasher};
+use std::sync::Arc;
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use super::gemm::{gemm, gemm_par, Packed};
+use super::math;
+use super::{CommLayer, NativeNet, ACTIONS};
+use crate::error::Result;
+use crate::grid::{Action, Grid, Pos};
+use crate::network::{argmax, NetOutput, Policy, QValues, StepInput};
+use crate::observe::{GoalFields, Occupancy, FOV, FOV_RADIUS};
+
+/// Steps between cache generations: an entry unused for this many steps may be dropped.
+const GENERATION_STEPS: u64 = 8;
+const SELF: u8 = 255;
+
+#[derive(Default)]
+struct Fx(u64);
+
+impl Hasher for Fx {
+    #[inline]
+    fn write(&mut self, bytes: &[u8]) {
+        for &b in bytes {
+            self.write_u64(b as u64);
+        }
+    }
+    #[inline]
+    fn write_u8(&mut self, i: u8) {
+        self.write_u64(i as u64)
+    }
+    #[inline]
+    fn write_u32(&mut self, i: u32) {
+        self.write_u64(i as u64)
+    }
+    #[inline]
+    fn write_u64(&mut self, i: u64) {
+        self.0 = (self.0.rotate_left(5) ^ i).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+    #[inline]
+    fn write_u128(&mut self, i: u128) {
+        self.write_u64(i as u64);
+        self.write_u64((i >> 64) as u64);
+    }
+    #[inline]
+    fn write_usize(&mut self, i: usize) {
+        self.write_u64(i as u64)
+    }
+    #[inline]
+    fn finish(&self) -> u64 {
+        self.0
+    }
+}
+
+type FxMap<K, V> = HashMap<K, V, BuildHasherDefault<Fx>>;
+
+/// (agent, top-left corner of the patch on the map, agents bits in the patch).
+#[derive(Clone, Copy, PartialEq, Eq, Hash)]
+struct Key {
+    agent: u32,
+    loc: u32,
+    mask: u128,
+}
+
+#[inline]
+fn loc(r: i32, c: i32) -> u32 {
+    (((r + 64) as u32) << 16) | (c + 64) as u32
+}
+
+/// One cached level: two generations, each a map key → row of an arena.
+struct Level {
+    width: usize,
+    cur: FxMap<Key, u32>,
+    cur_data: Vec<f32>,
+    old: FxMap<Key, u32>,
+    old_data: Vec<f32>,
+    lookups: u64,
+    misses: u64,
+}
+
+impl Level {
+    fn new(width: usize) -> Level {
+        Level {
+            width,
+            cur: FxMap::default(),
+            cur_data: Vec::new(),
+            old: FxMap::default(),
+            old_data: Vec::new(),
+            lookups: 0,
+            misses: 0,
+        }
+    }
+
+    /// The row of `key` and whether it still has to be computed.
+    #[inline]
+    fn get(&mut self, key: Key) -> (u32, bool) {
+        self.lookups += 1;
+        let w = self.width;
+        let next = (self.cur_data.len() / w) as u32;
+        match self.cur.entry(key) {
+            std::collections::hash_map::Entry::Occupied(e) => (*e.get(), false),
+            std::collections::hash_map::Entry::Vacant(e) => {
+                e.insert(next);
+                if let Some(&o) = self.old.get(&key) {
+                    let o = o as usize * w;
+                    self.cur_data.extend_from_slice(&self.old_data[o..o + w]);
+                    (next, false)
+                } else {
+                    self.misses += 1;
+                    self.cur_data.resize(self.cur_data.len() + w, 0.0);
+                    (next, true)
+                }
+            }
+        }
+    }
+
+    fn row(&self, i: u32) -> &[f32] {
+        &self.cur_data[i as usize * self.width..(i as usize + 1) * self.width]
+    }
+
+    fn rotate(&mut self) {
+        std::mem::swap(&mut self.cur, &mut self.old);
+        std::mem::swap(&mut self.cur_data, &mut self.old_data);
+        self.cur.clear();
+        self.cur_data.clear();
+    }
+
+    fn clear(&mut self) {
+        self.cur.clear();
+        self.cur_data.clear();
+        self.old.clear();
+        self.old_data.clear();
+    }
+}
+
+/// Counters of one evaluator (cumulative until [`Evaluator::clear`]).
+#[derive(Clone, Debug, Default, serde::Serialize)]
+pub struct NetStats {
+    /// Network steps (one per member and step).
+    pub member_steps: u64,
+    /// Agents over all member steps.
+    pub agents: u64,
+    /// Distinct (agent, position, view, last action, hidden state) evaluated.
+    pub agent_evaluations: u64,
+    /// Leave-one-out passes including self passes, of the evaluated agents.
+    pub passes: u64,
+    /// Passes over all agents before sharing (the ONNX graph's K summed).
+    pub passes_unshared: u64,
+    /// Encoder lookups / computed, per layer (1–3 patches, 4 = whole view).
+    pub lookups: [u64; 4],
+    pub computed: [u64; 4],
+    /// Member steps that ran the communication block.
+    pub comm_steps: u64,
+    /// Seconds in `step`, and its parts: views and sharing, cache lookups, encoder products,
+    /// GRU and head, communication and outputs.
+    pub seconds: f64,
+    pub seconds_views: f64,
+    pub seconds_lookups: f64,
+    pub seconds_encoder: f64,
+    pub seconds_gru: f64,
+    pub seconds_comm: f64,
+}
+
+/// One episode's slot in a batched step: its inputs, hidden state and output.
+pub struct Slot<'a> {
+    pub pos: &'a [Pos],
+    pub occupancy: &'a Occupancy,
+    pub last_act: &'a [Option<Action>],
+    /// `N × H`, updated in place.
+    pub hidden: &'a mut Vec<f32>,
+    pub out: &'a mut NetOutput,
+}
+
+/// A distinct agent evaluation.
+struct Item {
+    agent: u32,
+    pos: Pos,
+    mask: u128,
+    last_act: Option<Action>,
+    /// First pass (the self pass) in the pass arrays.
+    first_pass: usize,
+    passes: usize,
+}
+
+/// The native network with its caches; one per solve (the cache is keyed by agent index, so it
+/// is valid for one instance's goals only: [`Evaluator::clear`] between instances).
+pub struct Evaluator {
+    net: Arc<NativeNet>,
+    levels: [Level; 4],
+    step_count: u64,
+    pub stats: NetStats,
+    // per-step scratch
+    items: Vec<Item>,
+    item_hidden: Vec<f32>,
+    item_of: Vec<u32>,
+    item_map: FxMap<(u32, u32, u128, u8, u64), u32>,
+    pass_cell: Vec<u8>,
+    pass_f: Vec<u32>,
+    todo: [Vec<(u32, [u32; 9])>; 4],
+    /// Level-2 patches to compute: (row, agent, corner row, corner col, 5×5 agents bits).
+    l1_todo: Vec<(u32, u32, i32, i32, u32)>,
+    a: Vec<f32>,
+    c: Vec<f32>,
+    gh: Vec<f32>,
+    pass_h: Vec<f32>,
+    pass_q: Vec<f32>,
+    pass_act: Vec<u8>,
+    views: Vec<(u128, u32, u32)>,
+    seen: Vec<(u32, u8)>,
+    zeros: Vec<f32>,
+}
+
+#[inline]
+fn sub(mask: u128, s: usize, kh: usize, kw: usize) -> u128 {
+    let t = s - 2;
+    let mut out = 0u128;
+    for r in 0..t {
+        let bits = (mask >> ((kh + r) * s + kw)) & ((1u128 << t) - 1);
+        out |= bits << (r * t);
+    }
+    out
+}
+
+fn hidden_hash(h: &[f32]) -> u64 {
+    let mut x = Fx::default();
+    for v in h {
+        x.write_u32(v.to_bits());
+    }
+    x.finish()
+}
+
+impl Evaluator {
+    pub fn new(net: Arc<NativeNet>) -> Evaluator {
+        let w = net.enc_width.clone();
+        let g3 = 3 * net.hidden;
+        Evaluator {
+            levels: [
+                Level::new(w[0]),
+                Level::new(w[1]),
+                Level::new(w[2]),
+                Level::new(g3),
+            ],
+            net,
+            step_count: 0,
+            stats: NetStats::default(),
+            items: Vec::new(),
+            item_hidden: Vec::new(),
+            item_of: Vec::new(),
+            item_map: FxMap::default(),
+            pass_cell: Vec::new(),
+            pass_f: Vec::new(),
+            todo: Default::default(),
+            l1_todo: Vec::new(),
+            a: Vec::new(),
+            c: Vec::new(),
+            gh: Vec::new(),
+            pass_h: Vec::new(),
+            pass_q: Vec::new(),
+            pass_act: Vec::new(),
+            views: Vec::new(),
+            seen: Vec::new(),
+            zeros: vec![0.0; g3],
+        }
+    }
+
+    pub fn net(&self) -> &Arc<NativeNet> {
+        &self.net
+    }
+
+    /// Forgets all cached activations and counters (call before another instance).
+    pub fn clear(&mut self) {
+        for l in &mut self.levels {
+            l.clear();
+        }
+        self.step_count = 0;
+        self.stats = NetStats::default();
+    }
+
+    /// Level-3 patch of (agent, corner) with `mask` (7×7), scheduling what is missing.
+    fn need(&mut self, level: usize, agent: u32, r: i32, c: i32, mask: u128) -> u32 {
+        let (idx, new) = self.levels[level].get(Key {
+            agent,
+            loc: loc(r, c),
+            mask,
+        });
+        if new {
+            if level == 1 {
+                self.l1_todo.push((idx, agent, r, c, mask as u32));
+            } else {
+                let s = 2 * level + 3;
+                let mut kids = [0u32; 9];
+                for kh in 0..3 {
+                    for kw in 0..3 {
+                        kids[kh * 3 + kw] = self.need(
+                            level - 1,
+                            agent,
+                            r + kh as i32,
+                            c + kw as i32,
+                            sub(mask, s, kh, kw),
+                        );
+                    }
+                }
+                self.todo[level].push((idx, kids));
+            }
+        }
+        idx
+    }
+
+    /// One network step for every slot (each an episode of the same instance).
+    pub fn step(&mut self, grid: &Grid, fields: &GoalFields, slots: &mut [Slot<'_>]) -> Result<()> {
+        let started = Instant::now();
+        let net = self.net.clone();
+        let hd = net.hidden;
+        let g3 = 3 * hd;
+        self.items.clear();
+        self.item_hidden.clear();
+        self.item_of.clear();
+        self.item_map.clear();
+        self.pass_cell.clear();
+        self.pass_f.clear();
+        self.views.clear();
+        for t in &mut self.todo {
+            t.clear();
+        }
+        self.l1_todo.clear();
+
+        // 1. Views and distinct agents.
+        for slot in slots.iter_mut() {
+            let n = slot.pos.len();
+            if slot.hidden.len() != n * hd {
+                slot.hidden.clear();
+                slot.hidden.resize(n * hd, 0.0);
+            }
+            self.stats.member_steps += 1;
+            self.stats.agents += n as u64;
+            for (i, &p) in slot.pos.iter().enumerate() {
+                let mut mask = 0u128;
+                for wr in 0..FOV as i32 {
+                    let r = p.row - FOV_RADIUS + wr;
+                    if r < 0 || r as usize >= grid.height() {
+                        continue;
+                    }
+                    for wc in 0..FOV as i32 {
+                        let c = p.col - FOV_RADIUS + wc;
+                        if c < 0 || c as usize >= grid.width() {
+                            continue;
+                        }
+                        let k = (wr * FOV as i32 + wc) as usize;
+                        if k != 40
+                            && slot
+                                .occupancy
+                                .agent_at(r as usize * grid.width() + c as usize)
+                                .is_some()
+                        {
+                            mask |= 1u128 << k;
+                        }
+                    }
+                }
+                self.stats.passes_unshared += 1 + mask.count_ones() as u64;
+                let h = &slot.hidden[i * hd..(i + 1) * hd];
+                let la = slot.last_act[i];
+                let key = (
+                    i as u32,
+                    loc(p.row, p.col),
+                    mask,
+                    la.map_or(255, |a| a as u8),
+                    hidden_hash(h),
+                );
+                let item = match self.item_map.get(&key) {
+                    Some(&it)
+                        if &self.item_hidden[it as usize * hd..(it as usize + 1) * hd] == h =>
+                    {
+                        it
+                    }
+                    other => {
+                        let it = self.items.len() as u32;
+                        if other.is_none() {
+                            self.item_map.insert(key, it);
+                        }
+                        self.items.push(Item {
+                            agent: i as u32,
+                            pos: p,
+                            mask,
+                            last_act: la,
+                            first_pass: 0,
+                            passes: 0,
+                        });
+                        self.item_hidden.extend_from_slice(h);
+                        it
+                    }
+                };
+                self.item_of.push(item);
+                self.views.push((mask, 0, 0));
+            }
+        }
+
+        let t1 = Instant::now();
+        self.stats.seconds_views += (t1 - started).as_secs_f64();
+        // 2. Passes of the distinct agents and the encoder work they need.
+        for it in 0..self.items.len() {
+            let (agent, pos, mask) = {
+                let x = &self.items[it];
+                (x.agent, x.pos, x.mask)
+            };
+            let first = self.pass_cell.len();
+            let (r0, c0) = (pos.row - FOV_RADIUS, pos.col - FOV_RADIUS);
+            let mut cells = [SELF; 82];
+            let mut count = 1;
+            let mut m = mask;
+            while m != 0 {
+                cells[count] = m.trailing_zeros() as u8;
+                count += 1;
+                m &= m - 1;
+            }
+            for &cell in &cells[..count] {
+                let pm = if cell == SELF {
+                    mask
+                } else {
+                    mask & !(1u128 << cell)
+                };
+                let (f, new) = self.levels[3].get(Key {
+                    agent,
+                    loc: loc(r0, c0),
+                    mask: pm,
+                });
+                if new {
+                    let mut kids = [0u32; 9];
+                    for p in 0..3 {
+                        for q in 0..3 {
+                            kids[p * 3 + q] =
+                                self.need(2, agent, r0 + p as i32, c0 + q as i32, sub(pm, 9, p, q));
+                        }
+                    }
+                    self.todo[3].push((f, kids));
+                }
+                self.pass_cell.push(cell);
+                self.pass_f.push(f);
+            }
+            let x = &mut self.items[it];
+            x.first_pass = first;
+            x.passes = count;
+        }
+        self.stats.agent_evaluations += self.items.len() as u64;
+        self.stats.passes += self.pass_cell.len() as u64;
+
+        let t2 = Instant::now();
+        self.stats.seconds_lookups += (t2 - t1).as_secs_f64();
+        // 3. Encoder, bottom-up: each layer one matrix product over its missing patches.
+        self.compute_l2(grid, fields);
+        for level in 2..4 {
+            self.compute_level(level);
+        }
+        let t3 = Instant::now();
+        self.stats.seconds_encoder += (t3 - t2).as_secs_f64();
+
+        // 4. GRU and head for every pass of the distinct agents.
+        let items_n = self.items.len();
+        self.gh.resize(items_n * g3, 0.0);
+        gemm_par(&self.item_hidden, items_n, &net.rec_hh, &mut self.gh);
+        let passes = self.pass_cell.len();
+        self.pass_h.resize(passes * hd, 0.0);
+        {
+            let f = &self.levels[3];
+            let (items, gh, ih) = (&self.items, &self.gh, &self.item_hidden);
+            let (pass_f, zeros, rec_act) = (&self.pass_f, &self.zeros, &net.rec_act);
+            let mut pass_item = Vec::with_capacity(passes);
+            for (k, x) in items.iter().enumerate() {
+                pass_item.extend(std::iter::repeat_n(k as u32, x.passes));
+            }
+            self.pass_h
+                .par_chunks_mut(hd)
+                .zip(pass_item.par_iter())
+                .zip(pass_f.par_iter())
+                .with_min_len(64)
+                .for_each(|((out, &k), &fi)| {
+                    let k = k as usize;
+                    let extra = match items[k].last_act {
+                        Some(a) => &rec_act[a.index() * g3..(a.index() + 1) * g3],
+                        None => &zeros[..],
+                    };
+                    math::gru(
+                        f.row(fi),
+                        extra,
+                        &gh[k * g3..(k + 1) * g3],
+                        &ih[k * hd..(k + 1) * hd],
+                        out,
+                    );
+                });
+        }
+        let hn = net.head.n;
+        self.pass_q.resize(passes * hn, 0.0);
+        gemm_par(&self.pass_h, passes, &net.head, &mut self.pass_q);
+        self.pass_act.clear();
+        self.pass_act.extend(
+            self.pass_q
+                .chunks_exact(hn)
+                .map(|row| argmax(&dueling(row)) as u8),
+        );
+
+        let t4 = Instant::now();
+        self.stats.seconds_gru += (t4 - t3).as_secs_f64();
+        // 5. Per slot: outputs from the shared agents, then communication where the mask says so.
+        let mut agent_base = 0;
+        for slot in slots.iter_mut() {
+            let n = slot.pos.len();
+            slot.out.q.clear();
+            slot.out.greedy.clear();
+            slot.out.comm_pairs.clear();
+            let mut edges: Vec<(u32, u32, u8)> = Vec::new();
+            for i in 0..n {
+                let it = &self.items[self.item_of[agent_base + i] as usize];
+                let sp = it.first_pass;
+                slot.hidden[i * hd..(i + 1) * hd]
+                    .copy_from_slice(&self.pass_h[sp * hd..(sp + 1) * hd]);
+                let q = dueling(&self.pass_q[sp * hn..(sp + 1) * hn]);
+                slot.out.q.push(q);
+                let self_act = self.pass_act[sp];
+                if it.passes > 1 {
+                    // Passes in j order (the contract's row-major order), flagged where the
+                    // greedy action changes.
+                    self.seen.clear();
+                    let p = it.pos;
+                    for k in 1..it.passes {
+                        let cell = self.pass_cell[sp + k];
+                        if self.pass_act[sp + k] != self_act {
+                            let (wr, wc) = (cell as i32 / FOV as i32, cell as i32 % FOV as i32);
+                            let q = Pos::new(p.row - FOV_RADIUS + wr, p.col - FOV_RADIUS + wc);
+                            let j = slot
+                                .occupancy
+                                .agent_at(grid.index(q))
+                                .expect("agent in view") as u32;
+                            self.seen.push((j, cell));
+                        }
+                    }
+                    self.seen.sort_unstable();
+                    for &(j, cell) in &self.seen {
+                        edges.push((i as u32, j, cell));
+                    }
+                }
+            }
+            for q in &slot.out.q {
+                slot.out.greedy.push(Action::from_index(argmax(q)));
+            }
+            if !edges.is_empty() {
+                self.stats.comm_steps += 1;
+                slot.out
+                    .comm_pairs
+                    .extend(edges.iter().map(|&(i, j, _)| (i, j)));
+                let changed = communicate(&net, slot.hidden, &edges);
+                let mut hq = vec![0f32; changed.len() * hn];
+                let mut rows = Vec::with_capacity(changed.len() * hd);
+                for &t in &changed {
+                    rows.extend_from_slice(&slot.hidden[t as usize * hd..(t as usize + 1) * hd]);
+                }
+                gemm(&rows, changed.len(), &net.head, &mut hq);
+                for (k, &t) in changed.iter().enumerate() {
+                    let q = dueling(&hq[k * hn..(k + 1) * hn]);
+                    slot.out.q[t as usize] = q;
+                    slot.out.greedy[t as usize] = Action::from_index(argmax(&q));
+                }
+            }
+            agent_base += n;
+        }
+
+        self.stats.seconds_comm += t4.elapsed().as_secs_f64();
+        self.step_count += 1;
+        if self.step_count.is_multiple_of(GENERATION_STEPS) {
+            for l in &mut self.levels {
+                l.rotate();
+            }
+        }
+        for (k, l) in self.levels.iter().enumerate() {
+            self.stats.lookups[k] = l.lookups;
+            self.stats.computed[k] = l.misses;
+        }
+        self.stats.seconds += started.elapsed().as_secs_f64();
+        Ok(())
+    }
+
+    /// Level-2 patches from their 5×5 input patch. Layer 1 is computed on the fly (cheaper than a
+    /// lookup): its input is binary, so its pre-activation is the bias plus the weights of the
+    /// set inputs added in the product's order, bit for bit what [`gemm`] gives.
+    fn compute_l2(&mut self, grid: &Grid, fields: &GoalFields) {
+        let todo = std::mem::take(&mut self.l1_todo);
+        if todo.is_empty() {
+            self.l1_todo = todo;
+            return;
+        }
+        let net = self.net.clone();
+        let (w1, b1) = (&net.enc0_kn, &net.enc0_bias);
+        let c1 = net.enc_width[0];
+        let layer = &net.enc[1];
+        let k = layer.k;
+        self.a.clear();
+        self.a.resize(todo.len() * k, 0.0);
+        let mut l1 = vec![0f32; c1];
+        for (row, &(_, agent, r, c, mask)) in self.a.chunks_exact_mut(k).zip(&todo) {
+            // The 5x5 input cells: 6 channel bits each.
+            let mut cells = [0u8; 25];
+            for pr in 0..5 {
+                for pc in 0..5 {
+                    let (rr, cc) = (r + pr as i32, c + pc as i32);
+                    if rr < 0
+                        || cc < 0
+                        || rr as usize >= grid.height()
+                        || cc as usize >= grid.width()
+                    {
+                        continue;
+                    }
+                    let mut v = (mask >> (pr * 5 + pc)) as u8 & 1;
+                    let cell = rr as usize * grid.width() + cc as usize;
+                    if grid.is_blocked_at(cell) {
+                        v |= 2;
+                    } else {
+                        v |= fields.bits(agent as usize, cell) << 2;
+                    }
+                    cells[pr * 5 + pc] = v;
+                }
+            }
+            for kh in 0..3 {
+                for kw in 0..3 {
+                    l1.copy_from_slice(b1);
+                    for a in 0..3 {
+                        for b in 0..3 {
+                            let v = cells[(kh + a) * 5 + kw + b];
+                            if v == 0 {
+                                continue;
+                            }
+                            for ch in 0..6 {
+                                if v & (1 << ch) != 0 {
+                                    let w = &w1[((a * 3 + b) * 6 + ch) * c1..][..c1];
+                                    for (x, &y) in l1.iter_mut().zip(w) {
+                                        *x += y;
+                                    }
+                                }
+                            }
+                        }
+                    }
+                    let o = (kh * 3 + kw) * c1;
+                    for (x, &y) in row[o..o + c1].iter_mut().zip(&l1) {
+                        *x = math::leaky(y);
+                    }
+                }
+            }
+        }
+        let w = layer.n;
+        self.c.resize(todo.len() * w, 0.0);
+        gemm_par(&self.a, todo.len(), layer, &mut self.c);
+        math::leaky_slice(&mut self.c[..todo.len() * w]);
+        let l = &mut self.levels[1];
+        for (k2, &(idx, ..)) in todo.iter().enumerate() {
+            let i = idx as usize * w;
+            l.cur_data[i..i + w].copy_from_slice(&self.c[k2 * w..(k2 + 1) * w]);
+        }
+        self.l1_todo = todo;
+    }
+
+    fn compute_level(&mut self, level: usize) {
+        let todo = std::mem::take(&mut self.todo[level]);
+        if todo.is_empty() {
+            self.todo[level] = todo;
+            return;
+        }
+        let net = self.net.clone();
+        let layer = &net.enc[level];
+        let (k, w) = (layer.k, layer.n);
+        let cin = k / 9;
+        self.a.clear();
+        self.a.reserve(todo.len() * k);
+        {
+            let below = &self.levels[level - 1];
+            for (_, kids) in &todo {
+                for &kid in kids {
+                    self.a.extend_from_slice(below.row(kid));
+                }
+            }
+            debug_assert_eq!(below.width, cin);
+        }
+        self.c.resize(todo.len() * w, 0.0);
+        gemm_par(&self.a, todo.len(), layer, &mut self.c);
+        math::leaky_slice(&mut self.c[..todo.len() * w]);
+        if level == 3 {
+            // Whole view: the encoder output goes straight through W_ih (with b_ih).
+            let g3 = net.rec_ih.n;
+            let mut gi = vec![0f32; todo.len() * g3];
+            gemm_par(&self.c, todo.len(), &net.rec_ih, &mut gi);
+            let l = &mut self.levels[3];
+            for (k2, &(idx, _)) in todo.iter().enumerate() {
+                let i = idx as usize * g3;
+                l.cur_data[i..i + g3].copy_from_slice(&gi[k2 * g3..(k2 + 1) * g3]);
+            }
+        } else {
+            let l = &mut self.levels[level];
+            for (k2, &(idx, _)) in todo.iter().enumerate() {
+                let i = idx as usize * w;
+                l.cur_data[i..i + w].copy_from_slice(&self.c[k2 * w..(k2 + 1) * w]);
+            }
+        }
+        self.todo[level] = todo;
+    }
+}
+
+/// The dueling head: `q = (state + adv) − mean(adv)` from `[adv | state]`.
+#[inline]
+fn dueling(row: &[f32]) -> QValues {
+    let mut sum = 0f32;
+    for &a in &row[..ACTIONS] {
+        sum += a;
+    }
+    let mean = sum / ACTIONS as f32;
+    let s = row[ACTIONS];
+    std::array::from_fn(|a| (s + row[a]) - mean)
+}
+
+/// The request and reply layers on the active edges `(i, j, cell)` ("i needs j", row-major);
+/// updates `hidden` (`N × H`) in place and returns the agents whose state changed, ascending.
+fn communicate(net: &NativeNet, hidden: &mut [f32], edges: &[(u32, u32, u8)]) -> Vec<u32> {
+    let mut changed: Vec<u32> = Vec::new();
+    let req: Vec<(u32, u32, u8)> = edges.to_vec();
+    let rep: Vec<(u32, u32, u8)> = edges.iter().map(|&(i, j, c)| (j, i, c)).collect();
+    for (layer, e) in [(&net.comm[0], &req), (&net.comm[1], &rep)] {
+        let rcv = comm_layer(net, layer, hidden, e);
+        changed.extend(rcv);
+    }
+    changed.sort_unstable();
+    changed.dedup();
+    changed
+}
+
+/// One CommLayer over edges `(sender, receiver, cell)` in the contract's order; returns the
+/// receivers (ascending).
+fn comm_layer(
+    net: &NativeNet,
+    l: &CommLayer,
+    hidden: &mut [f32],
+    edges: &[(u32, u32, u8)],
+) -> Vec<u32> {
+    let (hd, m, nh) = (net.hidden, net.msg, net.heads);
+    let dh = m / nh;
+    let mut senders: Vec<u32> = edges.iter().map(|e| e.0).collect();
+    senders.sort_unstable();
+    senders.dedup();
+    let mut receivers: Vec<u32> = edges.iter().map(|e| e.1).collect();
+    receivers.sort_unstable();
+    receivers.dedup();
+    let pos_of = |v: &[u32], x: u32| v.binary_search(&x).expect("present");
+    let norm = |ids: &[u32]| -> Vec<f32> {
+        let mut out = vec![0f32; ids.len() * hd];
+        for (k, &a) in ids.iter().enumerate() {
+            let a = a as usize;
+            math::layer_norm(
+                &hidden[a * hd..(a + 1) * hd],
+                &l.norm1.0,
+                &l.norm1.1,
+                &mut out[k * hd..(k + 1) * hd],
+            );
+        }
+        out
+    };
+    let hs = norm(&senders);
+    let hr = norm(&receivers);
+    let mut kv = vec![0f32; senders.len() * 2 * m];
+    gemm(&hs, senders.len(), &l.kv, &mut kv);
+    let mut q = vec![0f32; receivers.len() * m];
+    gemm(&hr, receivers.len(), &l.query, &mut q);
+    // Scores per edge and head.
+    let ne = edges.len();
+    let mut score = vec![0f32; ne * nh];
+    let mut vals = vec![0f32; ne * m];
+    for (e, &(s, t, cell)) in edges.iter().enumerate() {
+        let (si, ti) = (pos_of(&senders, s), pos_of(&receivers, t));
+        let kvs = &kv[si * 2 * m..(si + 1) * 2 * m];
+        let tab = &l.table[cell as usize * 2 * m..(cell as usize + 1) * 2 * m];
+        let qt = &q[ti * m..(ti + 1) * m];
+        for h in 0..nh {
+            let mut dot = 0f32;
+            for d in h * dh..(h + 1) * dh {
+                dot += qt[d] * (kvs[d] + tab[d]);
+            }
+            score[e * nh + h] = dot / l.sqrt_dh;
+        }
+        for d in 0..m {
+            vals[e * m + d] = kvs[m + d] + tab[m + d];
+        }
+    }
+    let r = receivers.len();
+    let mut mx = vec![f32::MIN; r * nh];
+    for (e, &(_, t, _)) in edges.iter().enumerate() {
+        let ti = pos_of(&receivers, t);
+        for h in 0..nh {
+            mx[ti * nh + h] = mx[ti * nh + h].max(score[e * nh + h]);
+        }
+    }
+    let mut ex = vec![0f32; ne * nh];
+    for (e, &(_, t, _)) in edges.iter().enumerate() {
+        let ti = pos_of(&receivers, t);
+        for h in 0..nh {
+            ex[e * nh + h] = score[e * nh + h] - mx[ti * nh + h];
+        }
+    }
+    math::exp_slice(&mut ex);
+    let mut den = vec![0f32; r * nh];
+    for (e, &(_, t, _)) in edges.iter().enumerate() {
+        let ti = pos_of(&receivers, t);
+        for h in 0..nh {
+            den[ti * nh + h] += ex[e * nh + h];
+        }
+    }
+    let mut agg = vec![0f32; r * m];
+    for (e, &(_, t, _)) in edges.iter().enumerate() {
+        let ti = pos_of(&receivers, t);
+        for h in 0..nh {
+            let w = ex[e * nh + h] / den[ti * nh + h].max(f32::MIN_POSITIVE);
+            for d in h * dh..(h + 1) * dh {
+                agg[ti * m + d] += vals[e * m + d] * w;
+            }
+        }
+    }
+    let mut agg2 = vec![0f32; r * m];
+    gemm(&agg, r, &l.head_agg, &mut agg2);
+    let g3 = 3 * hd;
+    let mut hrows = Vec::with_capacity(r * hd);
+    for &t in &receivers {
+        hrows.extend_from_slice(&hidden[t as usize * hd..(t as usize + 1) * hd]);
+    }
+    let zeros = vec![0f32; g3];
+    let gru = |x: &[f32], h: &[f32], w: &(Packed, Packed)| -> Vec<f32> {
+        let mut gi = vec![0f32; r * g3];
+        gemm(x, r, &w.0, &mut gi);
+        let mut gh = vec![0f32; r * g3];
+        gemm(h, r, &w.1, &mut gh);
+        let mut out = vec![0f32; r * hd];
+        for k in 0..r {
+            math::gru(
+                &gi[k * g3..(k + 1) * g3],
+                &zeros,
+                &gh[k * g3..(k + 1) * g3],
+                &h[k * hd..(k + 1) * hd],
+                &mut out[k * hd..(k + 1) * hd],
+            );
+        }
+        out
+    };
+    let o1 = gru(&agg2, &hrows, &l.gru1);
+    let mut ln2 = vec![0f32; r * hd];
+    for k in 0..r {
+        math::layer_norm(
+            &o1[k * hd..(k + 1) * hd],
+            &l.norm2.0,
+            &l.norm2.1,
+            &mut ln2[k * hd..(k + 1) * hd],
+        );
+    }
+    let ffw = l.ff0.n;
+    let mut f0 = vec![0f32; r * ffw];
+    gemm(&ln2, r, &l.ff0, &mut f0);
+    for v in &mut f0 {
+        *v = v.max(0.0);
+    }
+    let mut f2 = vec![0f32; r * hd];
+    gemm(&f0, r, &l.ff2, &mut f2);
+    let o = gru(&f2, &o1, &l.gru2);
+    for (k, &t) in receivers.iter().enumerate() {
+        hidden[t as usize * hd..(t as usize + 1) * hd].copy_from_slice(&o[k * hd..(k + 1) * hd]);
+    }
+    receivers
+}
+
+/// A [`Policy`] on the native engine for one episode at a time (`run_member`, replays). Gives
+/// exactly what a batched ensemble step gives the same member.
+pub struct NativePolicy<'f> {
+    eval: Evaluator,
+    fields: &'f GoalFields,
+    hidden: Vec<f32>,
+}
+
+impl<'f> NativePolicy<'f> {
+    pub fn new(net: Arc<NativeNet>, fields: &'f GoalFields) -> NativePolicy<'f> {
+        NativePolicy {
+            eval: Evaluator::new(net),
+            fields,
+            hidden: Vec::new(),
+        }
+    }
+
+    pub fn stats(&self) -> &NetStats {
+        &self.eval.stats
+    }
+}
+
+impl Policy for NativePolicy<'_> {
+    fn reset(&mut self, num_agents: usize) {
+        self.eval.clear();
+        self.hidden.clear();
+        self.hidden.resize(num_agents * self.eval.net.hidden, 0.0);
+    }
+
+    fn step(&mut self, input: &StepInput<'_>, out: &mut NetOutput) -> Result<()> {
+        let mut slots = [Slot {
+            pos: input.pos,
+            occupancy: input.occupancy,
+            last_act: input.last_act,
+            hidden: &mut self.hidden,
+            out,
+        }];
+        self.eval.step(input.grid, self.fields, &mut slots)
+    }
+}
