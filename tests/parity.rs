@@ -6,9 +6,10 @@
 use std::path::PathBuf;
 use std::sync::OnceLock;
 
-use eph::ensemble::{run_all, run_member, select, EnsembleOptions, Preset};
+use eph::ensemble::{run_all, run_member, select, Backend, EnsembleOptions, Preset};
 use eph::instance::{Instance, Source};
-use eph::network::{OnnxModel, OnnxSession, SessionPool};
+use eph::network::native::{NativeNet, NativePolicy};
+use eph::network::{OnnxModel, OnnxSession, Policy, SessionPool};
 use eph::observe::GoalFields;
 use eph::record::{StepObserver, StepRecord, StoppedRecord};
 use serde_json::Value;
@@ -35,6 +36,14 @@ fn model() -> &'static OnnxModel {
             PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/random-eph-seed0.onnx");
         OnnxModel::load(&path).unwrap_or_else(|e| panic!("{e}"))
     })
+}
+
+fn native() -> std::sync::Arc<NativeNet> {
+    static NET: OnceLock<std::sync::Arc<NativeNet>> = OnceLock::new();
+    NET.get_or_init(|| {
+        std::sync::Arc::new(NativeNet::from_onnx(model().bytes()).unwrap_or_else(|e| panic!("{e}")))
+    })
+    .clone()
 }
 
 fn session() -> OnnxSession {
@@ -92,7 +101,7 @@ impl StepObserver for Recorder {
     }
 }
 
-fn check_instance(file: &str) {
+fn check_instance(file: &str, backend: Backend) {
     let shared = shared();
     let golden: Value = serde_json::from_str(
         &std::fs::read_to_string(shared.join("golden").join(file)).expect("golden file"),
@@ -144,9 +153,19 @@ fn check_instance(file: &str) {
         );
         assert_eq!(config.reference_tuple(), want_tuple, "member {k} config");
         let mut rec = Recorder::default();
-        let mut policy = session.policy();
-        let run = run_member(&instance, &fields, config, max_steps, &mut policy, &mut rec)
-            .unwrap_or_else(|e| panic!("{e}"));
+        let mut policy: Box<dyn Policy> = match backend {
+            Backend::Native => Box::new(NativePolicy::new(native(), &fields)),
+            Backend::Ort => Box::new(session.policy()),
+        };
+        let run = run_member(
+            &instance,
+            &fields,
+            config,
+            max_steps,
+            &mut *policy,
+            &mut rec,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
         let mut fail = |what: String| failures.push(format!("{file} member {k}: {what}"));
         let want_moves: Vec<String> = g["moves"]
             .as_array()
@@ -271,7 +290,7 @@ fn check_instance(file: &str) {
             }
         }
     }
-    eprintln!("{file}: 22 members checked, max |dQ| over the first 5 steps = {max_q_dev:.2e}");
+    eprintln!("{file} ({backend:?}): 22 members checked, max |dQ| over the first 5 steps = {max_q_dev:.2e}");
     assert!(
         failures.is_empty(),
         "{} mismatches:\n{}",
@@ -280,9 +299,17 @@ fn check_instance(file: &str) {
     );
 }
 
+/// Each golden instance with the native engine (the default) and with ONNX Runtime.
 macro_rules! golden {
     ($($name:ident => $file:literal),+ $(,)?) => {
-        $(#[test] fn $name() { check_instance($file); })+
+        mod native {
+            use super::*;
+            $(#[test] fn $name() { check_instance($file, Backend::Native); })+
+        }
+        mod ort {
+            use super::*;
+            $(#[test] fn $name() { check_instance($file, Backend::Ort); })+
+        }
     };
 }
 
@@ -303,7 +330,7 @@ golden! {
 }
 
 /// The ensemble picks member 14 on den312d_4agents #7 (members 14 and 18 tie at 63 steps), for
-/// any thread count.
+/// any thread count and both engines (full ensemble).
 #[test]
 fn ensemble_selects_first_of_tied_members() {
     let shared = shared();
@@ -316,15 +343,20 @@ fn ensemble_selects_first_of_tied_members() {
     let fields = GoalFields::new(instance.grid.clone(), &instance.goals);
     let members = Preset::EphRandom.members();
     let pool = SessionPool::new(model().clone());
-    let opts = |threads| EnsembleOptions {
-        max_steps: 256,
-        threads: Some(threads),
-    };
-    let one = run_all(&instance, &fields, &pool, &members, &opts(1)).unwrap();
-    let two = run_all(&instance, &fields, &pool, &members, &opts(2)).unwrap();
-    assert_eq!(select(&one), 14);
-    assert_eq!(one[14].steps, 63);
-    for (a, b) in one.iter().zip(&two) {
-        assert_eq!(a.trajectory, b.trajectory);
+    for backend in [Backend::Native, Backend::Ort] {
+        let opts = |threads| EnsembleOptions {
+            threads: Some(threads),
+            full: true,
+            backend,
+            ..EnsembleOptions::new(256)
+        };
+        let one = run_all(&instance, &fields, &pool, &members, &opts(1)).unwrap();
+        let two = run_all(&instance, &fields, &pool, &members, &opts(2)).unwrap();
+        assert_eq!(select(&one), 14);
+        assert_eq!(one[14].steps, 63);
+        assert_eq!(one[18].steps, 63);
+        for (a, b) in one.iter().zip(&two) {
+            assert_eq!(a.trajectory, b.trajectory);
+        }
     }
 }
