@@ -5,6 +5,7 @@
 //! strategies (A*, conflict resolution, escape policy) → step (one environment step) →
 //! ensemble (members, selection) → solution (paths, validation) → record (step observers).
 
+pub mod bench;
 pub mod ensemble;
 pub mod error;
 pub mod grid;

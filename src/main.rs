@@ -36,6 +36,8 @@ enum Command {
     Inspect(cli::inspect::InspectArgs),
     /// Generate a seeded instance and write NAME.map + NAME.scen.
     Gen(cli::gen::GenArgs),
+    /// Benchmark a suite (test sets or scen files): quality and speed per setting.
+    Bench(cli::bench::BenchArgs),
 }
 
 fn main() -> ExitCode {
@@ -43,6 +45,7 @@ fn main() -> ExitCode {
     let result = match &cli.command {
         Some(Command::Inspect(args)) => cli::inspect::run(args),
         Some(Command::Gen(args)) => cli::gen::run(args),
+        Some(Command::Bench(args)) => cli::bench::run(args),
         None => match cli::solve::run(&cli.solve) {
             Ok(cli::solve::Outcome::Solved) => Ok(()),
             Ok(cli::solve::Outcome::Unsolved) => return ExitCode::from(cli::EXIT_UNSOLVED),

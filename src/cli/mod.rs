@@ -1,5 +1,6 @@
 //! Subcommands of `eph-solve`, one module each, and the arguments they share.
 
+pub mod bench;
 pub mod gen;
 pub mod inspect;
 pub mod solve;
