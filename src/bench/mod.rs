@@ -22,6 +22,9 @@ pub struct InstanceResult {
     pub sum_of_costs: usize,
     pub makespan_lower_bound: u32,
     pub seconds: f64,
+    /// Process CPU time (user + system) of the solve: with one thread, the work itself, less
+    /// disturbed than wall time by other processes on a shared machine.
+    pub cpu_seconds: f64,
     /// Σ over members of agents × steps executed.
     pub agent_steps: u64,
     pub member_steps: u64,
@@ -48,6 +51,7 @@ pub struct SettingSummary {
     pub mean_el_over_lower_bound: f64,
     pub mean_seconds: f64,
     pub median_seconds: f64,
+    pub median_cpu_seconds: f64,
     pub agent_steps_per_second: f64,
     /// Milliseconds per member step (wall time / member steps).
     pub ms_per_member_step: f64,
@@ -66,8 +70,10 @@ pub fn run_instance(
     options: &SolveOptions,
 ) -> Result<InstanceResult> {
     let started = Instant::now();
+    let cpu0 = cpu_seconds();
     let out = planner.solve(problem, options)?;
     let seconds = started.elapsed().as_secs_f64();
+    let cpu = cpu_seconds() - cpu0;
     let n = problem.instance().num_agents();
     let member_steps: u64 = out.runs.iter().map(|r| r.steps as u64).sum();
     let net = &out.profile.net;
@@ -83,6 +89,7 @@ pub fn run_instance(
         sum_of_costs: out.solution.sum_of_costs,
         makespan_lower_bound: problem.makespan_lower_bound(),
         seconds,
+        cpu_seconds: cpu,
         agent_steps: member_steps * n as u64,
         member_steps,
         network_seconds: out.profile.network,
@@ -145,6 +152,7 @@ pub fn summarise(
         ),
         mean_seconds: mean(secs.iter().copied()),
         median_seconds: median(&secs),
+        median_cpu_seconds: median(&results.iter().map(|r| r.cpu_seconds).collect::<Vec<_>>()),
         agent_steps_per_second: div(results.iter().map(|r| r.agent_steps as f64).sum()),
         ms_per_member_step: {
             let ms: u64 = results.iter().map(|r| r.member_steps).sum();
@@ -204,6 +212,16 @@ pub fn cpu_model() -> String {
                 .map(|x| x.trim().to_string())
         })
         .unwrap_or_else(|| "unknown".into())
+}
+
+/// This process's CPU time (user + system) in seconds, 0 where unknown.
+pub fn cpu_seconds() -> f64 {
+    let Ok(s) = std::fs::read_to_string("/proc/self/stat") else {
+        return 0.0;
+    };
+    let fields: Vec<&str> = s.rsplit(')').next().unwrap_or("").split_whitespace().collect();
+    let tick = |i: usize| fields.get(i).and_then(|x| x.parse::<f64>().ok()).unwrap_or(0.0);
+    (tick(11) + tick(12)) / 100.0
 }
 
 pub fn load_average() -> String {

@@ -359,7 +359,7 @@ fn print_table(summaries: &[SettingSummary], paper: bool, _settings: &[Setting])
             String::new()
         };
         println!(
-            "{:<34} {:>5} {:>5.0}% {:>7.2} {:>9.1} {:>7.2} {:>6.2} {:>8.3} {:>8.3} {:>10.0} {:>8.2} {:>4.0}% {:>4.0}%{}",
+            "{:<34} {:>5} {:>5.0}% {:>7.2} {:>9.1} {:>7.2} {:>6.2} {:>8.3} {:>8.3} {:>8.3} {:>10.0} {:>8.2} {:>4.0}% {:>4.0}%{}",
             s.name,
             s.instances,
             s.success_rate * 100.0,
@@ -369,6 +369,7 @@ fn print_table(summaries: &[SettingSummary], paper: bool, _settings: &[Setting])
             s.mean_el_over_lower_bound,
             s.mean_seconds,
             s.median_seconds,
+            s.median_cpu_seconds,
             s.agent_steps_per_second,
             s.ms_per_member_step,
             s.network_share * 100.0,

@@ -197,7 +197,9 @@ struct Item {
 /// is valid for one instance's goals only: [`Evaluator::clear`] between instances).
 pub struct Evaluator {
     net: Arc<NativeNet>,
-    levels: [Level; 4],
+    /// Caches and encoder work, split by agent (`agent % shards`) so that threads never share
+    /// a map; results do not depend on the split.
+    shards: Vec<Shard>,
     step_count: u64,
     pub stats: NetStats,
     // per-step scratch
@@ -207,11 +209,6 @@ pub struct Evaluator {
     item_map: FxMap<(u32, u32, u128, u8, u64), u32>,
     pass_cell: Vec<u8>,
     pass_f: Vec<u32>,
-    todo: [Vec<(u32, [u32; 9])>; 4],
-    /// Level-2 patches to compute: (row, agent, corner row, corner col, 5×5 agents bits).
-    l1_todo: Vec<(u32, u32, i32, i32, u32)>,
-    a: Vec<f32>,
-    c: Vec<f32>,
     gh: Vec<f32>,
     pass_h: Vec<f32>,
     pass_q: Vec<f32>,
@@ -219,6 +216,19 @@ pub struct Evaluator {
     views: Vec<(u128, u32, u32)>,
     seen: Vec<(u32, u8)>,
     zeros: Vec<f32>,
+}
+
+/// One agent shard's caches and pending encoder work.
+struct Shard {
+    levels: [Level; 4],
+    todo: [Vec<(u32, [u32; 9])>; 4],
+    /// Level-2 patches to compute: (row, agent, corner row, corner col, 5×5 agents bits).
+    l1_todo: Vec<(u32, u32, i32, i32, u32)>,
+    /// Items of this shard in this step, and the F rows of their passes in order.
+    items: Vec<u32>,
+    pass_f: Vec<u32>,
+    a: Vec<f32>,
+    c: Vec<f32>,
 }
 
 #[inline]
@@ -244,13 +254,24 @@ impl Evaluator {
     pub fn new(net: Arc<NativeNet>) -> Evaluator {
         let w = net.enc_width.clone();
         let g3 = 3 * net.hidden;
+        let shards = (0..rayon::current_num_threads().max(1))
+            .map(|_| Shard {
+                levels: [
+                    Level::new(w[0]),
+                    Level::new(w[1]),
+                    Level::new(w[2]),
+                    Level::new(g3),
+                ],
+                todo: Default::default(),
+                l1_todo: Vec::new(),
+                items: Vec::new(),
+                pass_f: Vec::new(),
+                a: Vec::new(),
+                c: Vec::new(),
+            })
+            .collect();
         Evaluator {
-            levels: [
-                Level::new(w[0]),
-                Level::new(w[1]),
-                Level::new(w[2]),
-                Level::new(g3),
-            ],
+            shards,
             net,
             step_count: 0,
             stats: NetStats::default(),
@@ -260,10 +281,6 @@ impl Evaluator {
             item_map: FxMap::default(),
             pass_cell: Vec::new(),
             pass_f: Vec::new(),
-            todo: Default::default(),
-            l1_todo: Vec::new(),
-            a: Vec::new(),
-            c: Vec::new(),
             gh: Vec::new(),
             pass_h: Vec::new(),
             pass_q: Vec::new(),
@@ -280,41 +297,11 @@ impl Evaluator {
 
     /// Forgets all cached activations and counters (call before another instance).
     pub fn clear(&mut self) {
-        for l in &mut self.levels {
+        for l in self.shards.iter_mut().flat_map(|s| s.levels.iter_mut()) {
             l.clear();
         }
         self.step_count = 0;
         self.stats = NetStats::default();
-    }
-
-    /// Level-3 patch of (agent, corner) with `mask` (7×7), scheduling what is missing.
-    fn need(&mut self, level: usize, agent: u32, r: i32, c: i32, mask: u128) -> u32 {
-        let (idx, new) = self.levels[level].get(Key {
-            agent,
-            loc: loc(r, c),
-            mask,
-        });
-        if new {
-            if level == 1 {
-                self.l1_todo.push((idx, agent, r, c, mask as u32));
-            } else {
-                let s = 2 * level + 3;
-                let mut kids = [0u32; 9];
-                for kh in 0..3 {
-                    for kw in 0..3 {
-                        kids[kh * 3 + kw] = self.need(
-                            level - 1,
-                            agent,
-                            r + kh as i32,
-                            c + kw as i32,
-                            sub(mask, s, kh, kw),
-                        );
-                    }
-                }
-                self.todo[level].push((idx, kids));
-            }
-        }
-        idx
     }
 
     /// One network step for every slot (each an episode of the same instance).
@@ -330,10 +317,6 @@ impl Evaluator {
         self.pass_cell.clear();
         self.pass_f.clear();
         self.views.clear();
-        for t in &mut self.todo {
-            t.clear();
-        }
-        self.l1_todo.clear();
 
         // 1. Views and distinct agents.
         for slot in slots.iter_mut() {
@@ -407,62 +390,72 @@ impl Evaluator {
 
         let t1 = Instant::now();
         self.stats.seconds_views += (t1 - started).as_secs_f64();
-        // 2. Passes of the distinct agents and the encoder work they need.
+        // 2. Passes of the distinct agents (cells in ascending order, the self pass first).
         for it in 0..self.items.len() {
-            let (agent, pos, mask) = {
-                let x = &self.items[it];
-                (x.agent, x.pos, x.mask)
-            };
+            let mask = self.items[it].mask;
             let first = self.pass_cell.len();
-            let (r0, c0) = (pos.row - FOV_RADIUS, pos.col - FOV_RADIUS);
-            let mut cells = [SELF; 82];
-            let mut count = 1;
+            self.pass_cell.push(SELF);
             let mut m = mask;
             while m != 0 {
-                cells[count] = m.trailing_zeros() as u8;
-                count += 1;
+                self.pass_cell.push(m.trailing_zeros() as u8);
                 m &= m - 1;
-            }
-            for &cell in &cells[..count] {
-                let pm = if cell == SELF {
-                    mask
-                } else {
-                    mask & !(1u128 << cell)
-                };
-                let (f, new) = self.levels[3].get(Key {
-                    agent,
-                    loc: loc(r0, c0),
-                    mask: pm,
-                });
-                if new {
-                    let mut kids = [0u32; 9];
-                    for p in 0..3 {
-                        for q in 0..3 {
-                            kids[p * 3 + q] =
-                                self.need(2, agent, r0 + p as i32, c0 + q as i32, sub(pm, 9, p, q));
-                        }
-                    }
-                    self.todo[3].push((f, kids));
-                }
-                self.pass_cell.push(cell);
-                self.pass_f.push(f);
             }
             let x = &mut self.items[it];
             x.first_pass = first;
-            x.passes = count;
+            x.passes = self.pass_cell.len() - first;
         }
         self.stats.agent_evaluations += self.items.len() as u64;
         self.stats.passes += self.pass_cell.len() as u64;
-
-        let t2 = Instant::now();
-        self.stats.seconds_lookups += (t2 - t1).as_secs_f64();
-        // 3. Encoder, bottom-up: each layer one matrix product over its missing patches.
-        self.compute_l2(grid, fields);
-        for level in 2..4 {
-            self.compute_level(level);
+        let nshards = self.shards.len();
+        for sh in &mut self.shards {
+            sh.items.clear();
+            sh.pass_f.clear();
+            for t in &mut sh.todo {
+                t.clear();
+            }
+            sh.l1_todo.clear();
+        }
+        for (it, x) in self.items.iter().enumerate() {
+            self.shards[x.agent as usize % nshards].items.push(it as u32);
+        }
+        // 3. Per shard (in parallel): cache lookups, then the encoder bottom-up, each layer one
+        // matrix product over its missing patches.
+        let (t2, t3) = {
+            let (items, pass_cell) = (&self.items, &self.pass_cell);
+            let net = &*net;
+            let work = |sh: &mut Shard| -> (f64, f64) {
+                let t = Instant::now();
+                sh.schedule(items, pass_cell);
+                let t_look = t.elapsed().as_secs_f64();
+                sh.compute_l2(net, grid, fields);
+                for level in 2..4 {
+                    sh.compute_level(net, level);
+                }
+                (t_look, t.elapsed().as_secs_f64() - t_look)
+            };
+            let times: Vec<(f64, f64)> = if nshards == 1 {
+                vec![work(&mut self.shards[0])]
+            } else {
+                self.shards.par_iter_mut().map(work).collect()
+            };
+            let look = times.iter().map(|t| t.0).fold(0.0, f64::max);
+            let enc = times.iter().map(|t| t.1).fold(0.0, f64::max);
+            (look, enc)
+        };
+        self.stats.seconds_lookups += t2;
+        self.stats.seconds_encoder += t3;
+        // The F rows of every pass, in pass order.
+        self.pass_f.resize(self.pass_cell.len(), 0);
+        for sh in &self.shards {
+            let mut k = 0;
+            for &it in &sh.items {
+                let x = &self.items[it as usize];
+                self.pass_f[x.first_pass..x.first_pass + x.passes]
+                    .copy_from_slice(&sh.pass_f[k..k + x.passes]);
+                k += x.passes;
+            }
         }
         let t3 = Instant::now();
-        self.stats.seconds_encoder += (t3 - t2).as_secs_f64();
 
         // 4. GRU and head for every pass of the distinct agents.
         let items_n = self.items.len();
@@ -471,7 +464,7 @@ impl Evaluator {
         let passes = self.pass_cell.len();
         self.pass_h.resize(passes * hd, 0.0);
         {
-            let f = &self.levels[3];
+            let shards = &self.shards;
             let (items, gh, ih) = (&self.items, &self.gh, &self.item_hidden);
             let (pass_f, zeros, rec_act) = (&self.pass_f, &self.zeros, &net.rec_act);
             let mut pass_item = Vec::with_capacity(passes);
@@ -489,6 +482,7 @@ impl Evaluator {
                         Some(a) => &rec_act[a.index() * g3..(a.index() + 1) * g3],
                         None => &zeros[..],
                     };
+                    let f = &shards[items[k].agent as usize % shards.len()].levels[3];
                     math::gru(
                         f.row(fi),
                         extra,
@@ -576,28 +570,92 @@ impl Evaluator {
         self.stats.seconds_comm += t4.elapsed().as_secs_f64();
         self.step_count += 1;
         if self.step_count.is_multiple_of(GENERATION_STEPS) {
-            for l in &mut self.levels {
+            for l in self.shards.iter_mut().flat_map(|s| s.levels.iter_mut()) {
                 l.rotate();
             }
         }
-        for (k, l) in self.levels.iter().enumerate() {
-            self.stats.lookups[k] = l.lookups;
-            self.stats.computed[k] = l.misses;
+        for k in 0..4 {
+            self.stats.lookups[k] = self.shards.iter().map(|s| s.levels[k].lookups).sum();
+            self.stats.computed[k] = self.shards.iter().map(|s| s.levels[k].misses).sum();
         }
         self.stats.seconds += started.elapsed().as_secs_f64();
         Ok(())
     }
 
+}
+
+impl Shard {
+    /// Looks up every pass of this shard's items, scheduling the missing encoder work.
+    fn schedule(&mut self, items: &[Item], pass_cell: &[u8]) {
+        for k in 0..self.items.len() {
+            let x = &items[self.items[k] as usize];
+            let (agent, mask) = (x.agent, x.mask);
+            let (r0, c0) = (x.pos.row - FOV_RADIUS, x.pos.col - FOV_RADIUS);
+            for &cell in &pass_cell[x.first_pass..x.first_pass + x.passes] {
+                let pm = if cell == SELF {
+                    mask
+                } else {
+                    mask & !(1u128 << cell)
+                };
+                let (f, new) = self.levels[3].get(Key {
+                    agent,
+                    loc: loc(r0, c0),
+                    mask: pm,
+                });
+                if new {
+                    let mut kids = [0u32; 9];
+                    for p in 0..3 {
+                        for q in 0..3 {
+                            kids[p * 3 + q] =
+                                self.need(2, agent, r0 + p as i32, c0 + q as i32, sub(pm, 9, p, q));
+                        }
+                    }
+                    self.todo[3].push((f, kids));
+                }
+                self.pass_f.push(f);
+            }
+        }
+    }
+
+    /// Level-3 patch of (agent, corner) with `mask` (7×7), scheduling what is missing.
+    fn need(&mut self, level: usize, agent: u32, r: i32, c: i32, mask: u128) -> u32 {
+        let (idx, new) = self.levels[level].get(Key {
+            agent,
+            loc: loc(r, c),
+            mask,
+        });
+        if new {
+            if level == 1 {
+                self.l1_todo.push((idx, agent, r, c, mask as u32));
+            } else {
+                let s = 2 * level + 3;
+                let mut kids = [0u32; 9];
+                for kh in 0..3 {
+                    for kw in 0..3 {
+                        kids[kh * 3 + kw] = self.need(
+                            level - 1,
+                            agent,
+                            r + kh as i32,
+                            c + kw as i32,
+                            sub(mask, s, kh, kw),
+                        );
+                    }
+                }
+                self.todo[level].push((idx, kids));
+            }
+        }
+        idx
+    }
+
     /// Level-2 patches from their 5×5 input patch. Layer 1 is computed on the fly (cheaper than a
     /// lookup): its input is binary, so its pre-activation is the bias plus the weights of the
     /// set inputs added in the product's order, bit for bit what [`gemm`] gives.
-    fn compute_l2(&mut self, grid: &Grid, fields: &GoalFields) {
+    fn compute_l2(&mut self, net: &NativeNet, grid: &Grid, fields: &GoalFields) {
         let todo = std::mem::take(&mut self.l1_todo);
         if todo.is_empty() {
             self.l1_todo = todo;
             return;
         }
-        let net = self.net.clone();
         let (w1, b1) = (&net.enc0_kn, &net.enc0_bias);
         let c1 = net.enc_width[0];
         let layer = &net.enc[1];
@@ -656,7 +714,7 @@ impl Evaluator {
         }
         let w = layer.n;
         self.c.resize(todo.len() * w, 0.0);
-        gemm_par(&self.a, todo.len(), layer, &mut self.c);
+        gemm(&self.a, todo.len(), layer, &mut self.c);
         math::leaky_slice(&mut self.c[..todo.len() * w]);
         let l = &mut self.levels[1];
         for (k2, &(idx, ..)) in todo.iter().enumerate() {
@@ -666,13 +724,12 @@ impl Evaluator {
         self.l1_todo = todo;
     }
 
-    fn compute_level(&mut self, level: usize) {
+    fn compute_level(&mut self, net: &NativeNet, level: usize) {
         let todo = std::mem::take(&mut self.todo[level]);
         if todo.is_empty() {
             self.todo[level] = todo;
             return;
         }
-        let net = self.net.clone();
         let layer = &net.enc[level];
         let (k, w) = (layer.k, layer.n);
         let cin = k / 9;
@@ -688,13 +745,13 @@ impl Evaluator {
             debug_assert_eq!(below.width, cin);
         }
         self.c.resize(todo.len() * w, 0.0);
-        gemm_par(&self.a, todo.len(), layer, &mut self.c);
+        gemm(&self.a, todo.len(), layer, &mut self.c);
         math::leaky_slice(&mut self.c[..todo.len() * w]);
         if level == 3 {
             // Whole view: the encoder output goes straight through W_ih (with b_ih).
             let g3 = net.rec_ih.n;
             let mut gi = vec![0f32; todo.len() * g3];
-            gemm_par(&self.c, todo.len(), &net.rec_ih, &mut gi);
+            gemm(&self.c, todo.len(), &net.rec_ih, &mut gi);
             let l = &mut self.levels[3];
             for (k2, &(idx, _)) in todo.iter().enumerate() {
                 let i = idx as usize * g3;
