@@ -279,7 +279,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
         }
     }
     bar.finish_and_clear();
-    print_table(&summaries, args.compare_paper, &settings);
+    print_table(&summaries, args.compare_paper);
     if backends.len() == 2 {
         println!();
         println!("side by side (same instances, same process): ort / native");
@@ -330,9 +330,9 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     Ok(())
 }
 
-fn print_table(summaries: &[SettingSummary], paper: bool, _settings: &[Setting]) {
+fn print_table(summaries: &[SettingSummary], paper: bool) {
     println!(
-        "{:<34} {:>5} {:>6} {:>7} {:>9} {:>7} {:>6} {:>8} {:>8} {:>10} {:>8} {:>5} {:>5}{}",
+        "{:<34} {:>5} {:>6} {:>7} {:>9} {:>7} {:>6} {:>8} {:>8} {:>8} {:>10} {:>8} {:>5} {:>5}{}",
         "setting",
         "inst",
         "SR",
@@ -342,6 +342,7 @@ fn print_table(summaries: &[SettingSummary], paper: bool, _settings: &[Setting])
         "EL/LB",
         "mean s",
         "median s",
+        "med cpu",
         "agent-st/s",
         "ms/m-st",
         "net",

@@ -416,7 +416,9 @@ impl Evaluator {
             sh.l1_todo.clear();
         }
         for (it, x) in self.items.iter().enumerate() {
-            self.shards[x.agent as usize % nshards].items.push(it as u32);
+            self.shards[x.agent as usize % nshards]
+                .items
+                .push(it as u32);
         }
         // 3. Per shard (in parallel): cache lookups, then the encoder bottom-up, each layer one
         // matrix product over its missing patches.
@@ -581,7 +583,6 @@ impl Evaluator {
         self.stats.seconds += started.elapsed().as_secs_f64();
         Ok(())
     }
-
 }
 
 impl Shard {

@@ -216,6 +216,7 @@ mod x86 {
     }
 
     #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::needless_range_loop)]
     unsafe fn block256<const R: usize>(
         a: *const f32,
         k: usize,
