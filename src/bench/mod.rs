@@ -31,6 +31,9 @@ pub struct InstanceResult {
     pub network_seconds: f64,
     pub strategy_seconds: f64,
     pub time_limited: bool,
+    /// Leave-one-out passes (self passes included) over all member steps, before sharing: the
+    /// ONNX graph's K summed (native engine only).
+    pub passes: Option<u64>,
     /// Agent evaluations the native engine needed / agents over all member steps.
     pub shared_agent_fraction: Option<f64>,
 }
@@ -55,6 +58,10 @@ pub struct SettingSummary {
     pub agent_steps_per_second: f64,
     /// Milliseconds per member step (wall time / member steps).
     pub ms_per_member_step: f64,
+    /// Mean leave-one-out passes per member step (K), where known.
+    pub mean_passes_per_step: Option<f64>,
+    /// Wall microseconds per pass (wall time / Σ K), where known.
+    pub us_per_pass: Option<f64>,
     /// Network time / wall time.
     pub network_share: f64,
     /// Strategy time (A*, resolution, AEP, bookkeeping, summed over members) / wall time.
@@ -95,6 +102,7 @@ pub fn run_instance(
         network_seconds: out.profile.network,
         strategy_seconds: out.profile.strategies,
         time_limited: out.time_limited,
+        passes: (net.passes_unshared > 0).then_some(net.passes_unshared),
         shared_agent_fraction: (net.agents > 0)
             .then(|| net.agent_evaluations as f64 / net.agents as f64),
     })
@@ -161,6 +169,15 @@ pub fn summarise(
             } else {
                 0.0
             }
+        },
+        mean_passes_per_step: {
+            let ms: u64 = results.iter().map(|r| r.member_steps).sum();
+            let k: Option<u64> = results.iter().map(|r| r.passes).sum();
+            k.filter(|_| ms > 0).map(|k| k as f64 / ms as f64)
+        },
+        us_per_pass: {
+            let k: Option<u64> = results.iter().map(|r| r.passes).sum();
+            k.filter(|&k| k > 0).map(|k| wall * 1e6 / k as f64)
         },
         network_share: div(results.iter().map(|r| r.network_seconds).sum()),
         strategy_share: div(results.iter().map(|r| r.strategy_seconds).sum()),

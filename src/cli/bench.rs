@@ -332,7 +332,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
 
 fn print_table(summaries: &[SettingSummary], paper: bool) {
     println!(
-        "{:<34} {:>5} {:>6} {:>7} {:>9} {:>7} {:>6} {:>8} {:>8} {:>8} {:>10} {:>8} {:>5} {:>5}{}",
+        "{:<34} {:>5} {:>6} {:>7} {:>9} {:>7} {:>6} {:>8} {:>8} {:>8} {:>10} {:>8} {:>7} {:>7} {:>5} {:>5}{}",
         "setting",
         "inst",
         "SR",
@@ -345,6 +345,8 @@ fn print_table(summaries: &[SettingSummary], paper: bool) {
         "med cpu",
         "agent-st/s",
         "ms/m-st",
+        "K/step",
+        "us/pass",
         "net",
         "strat",
         if paper { "   paper EL   SR" } else { "" }
@@ -360,7 +362,7 @@ fn print_table(summaries: &[SettingSummary], paper: bool) {
             String::new()
         };
         println!(
-            "{:<34} {:>5} {:>5.0}% {:>7.2} {:>9.1} {:>7.2} {:>6.2} {:>8.3} {:>8.3} {:>8.3} {:>10.0} {:>8.2} {:>4.0}% {:>4.0}%{}",
+            "{:<34} {:>5} {:>5.0}% {:>7.2} {:>9.1} {:>7.2} {:>6.2} {:>8.3} {:>8.3} {:>8.3} {:>10.0} {:>8.2} {:>7} {:>7} {:>4.0}% {:>4.0}%{}",
             s.name,
             s.instances,
             s.success_rate * 100.0,
@@ -373,6 +375,8 @@ fn print_table(summaries: &[SettingSummary], paper: bool) {
             s.median_cpu_seconds,
             s.agent_steps_per_second,
             s.ms_per_member_step,
+            s.mean_passes_per_step.map_or("-".into(), |k| format!("{k:.0}")),
+            s.us_per_pass.map_or("-".into(), |u| format!("{u:.1}")),
             s.network_share * 100.0,
             s.strategy_share * 100.0,
             p

@@ -19,6 +19,10 @@ use crate::observe::{GoalFields, Occupancy, FOV, FOV_RADIUS};
 /// Steps between cache generations: an entry unused for this many steps may be dropped.
 const GENERATION_STEPS: u64 = 8;
 const SELF: u8 = 255;
+/// Patches per matrix product: the gathered rows stay in the core's cache.
+const CHUNK: usize = 96;
+pub static DBG: std::sync::Mutex<[f64; 3]> = std::sync::Mutex::new([0.0; 3]);
+pub fn dbg() -> [f64; 3] { *DBG.lock().unwrap() }
 
 #[derive(Default)]
 struct Fx(u64);
@@ -430,8 +434,16 @@ impl Evaluator {
                 sh.schedule(items, pass_cell);
                 let t_look = t.elapsed().as_secs_f64();
                 sh.compute_l2(net, grid, fields);
-                for level in 2..4 {
-                    sh.compute_level(net, level);
+                let t_l2 = t.elapsed().as_secs_f64();
+                sh.compute_level(net, 2);
+                let t_l3 = t.elapsed().as_secs_f64();
+                sh.compute_level(net, 3);
+                let t_l4 = t.elapsed().as_secs_f64();
+                {
+                    let mut d = DBG.lock().unwrap();
+                    d[0] += t_l2 - t_look;
+                    d[1] += t_l3 - t_l2;
+                    d[2] += t_l4 - t_l3;
                 }
                 (t_look, t.elapsed().as_secs_f64() - t_look)
             };
@@ -653,116 +665,85 @@ impl Shard {
     /// set inputs added in the product's order, bit for bit what [`gemm`] gives.
     fn compute_l2(&mut self, net: &NativeNet, grid: &Grid, fields: &GoalFields) {
         let todo = std::mem::take(&mut self.l1_todo);
-        if todo.is_empty() {
-            self.l1_todo = todo;
-            return;
-        }
         let (w1, b1) = (&net.enc0_kn, &net.enc0_bias);
-        let c1 = net.enc_width[0];
         let layer = &net.enc[1];
-        let k = layer.k;
-        self.a.clear();
-        self.a.resize(todo.len() * k, 0.0);
-        let mut l1 = vec![0f32; c1];
-        for (row, &(_, agent, r, c, mask)) in self.a.chunks_exact_mut(k).zip(&todo) {
-            // The 5x5 input cells: 6 channel bits each.
-            let mut cells = [0u8; 25];
-            for pr in 0..5 {
-                for pc in 0..5 {
-                    let (rr, cc) = (r + pr as i32, c + pc as i32);
-                    if rr < 0
-                        || cc < 0
-                        || rr as usize >= grid.height()
-                        || cc as usize >= grid.width()
-                    {
-                        continue;
-                    }
-                    let mut v = (mask >> (pr * 5 + pc)) as u8 & 1;
-                    let cell = rr as usize * grid.width() + cc as usize;
-                    if grid.is_blocked_at(cell) {
-                        v |= 2;
-                    } else {
-                        v |= fields.bits(agent as usize, cell) << 2;
-                    }
-                    cells[pr * 5 + pc] = v;
-                }
-            }
-            for kh in 0..3 {
-                for kw in 0..3 {
-                    l1.copy_from_slice(b1);
-                    for a in 0..3 {
-                        for b in 0..3 {
-                            let v = cells[(kh + a) * 5 + kw + b];
-                            if v == 0 {
-                                continue;
-                            }
-                            for ch in 0..6 {
-                                if v & (1 << ch) != 0 {
-                                    let w = &w1[((a * 3 + b) * 6 + ch) * c1..][..c1];
-                                    for (x, &y) in l1.iter_mut().zip(w) {
-                                        *x += y;
-                                    }
-                                }
-                            }
+        let (k, w) = (layer.k, layer.n);
+        self.a.resize(CHUNK * k, 0.0);
+        self.c.resize(CHUNK * w, 0.0);
+        for chunk in todo.chunks(CHUNK) {
+            for (row, &(_, agent, r, c, mask)) in self.a.chunks_exact_mut(k).zip(chunk) {
+                // The 5x5 input cells: 6 channel bits each.
+                let mut cells = [0u8; 25];
+                for pr in 0..5 {
+                    for pc in 0..5 {
+                        let (rr, cc) = (r + pr as i32, c + pc as i32);
+                        if rr < 0
+                            || cc < 0
+                            || rr as usize >= grid.height()
+                            || cc as usize >= grid.width()
+                        {
+                            continue;
                         }
-                    }
-                    let o = (kh * 3 + kw) * c1;
-                    for (x, &y) in row[o..o + c1].iter_mut().zip(&l1) {
-                        *x = math::leaky(y);
+                        let mut v = (mask >> (pr * 5 + pc)) as u8 & 1;
+                        let cell = rr as usize * grid.width() + cc as usize;
+                        if grid.is_blocked_at(cell) {
+                            v |= 2;
+                        } else {
+                            v |= fields.bits(agent as usize, cell) << 2;
+                        }
+                        cells[pr * 5 + pc] = v;
                     }
                 }
+                math::layer1_patch(&cells, w1, b1, row);
             }
-        }
-        let w = layer.n;
-        self.c.resize(todo.len() * w, 0.0);
-        gemm(&self.a, todo.len(), layer, &mut self.c);
-        math::leaky_slice(&mut self.c[..todo.len() * w]);
-        let l = &mut self.levels[1];
-        for (k2, &(idx, ..)) in todo.iter().enumerate() {
-            let i = idx as usize * w;
-            l.cur_data[i..i + w].copy_from_slice(&self.c[k2 * w..(k2 + 1) * w]);
+            let m = chunk.len();
+            gemm(&self.a, m, layer, &mut self.c);
+            math::leaky_slice(&mut self.c[..m * w]);
+            let l = &mut self.levels[1];
+            for (k2, &(idx, ..)) in chunk.iter().enumerate() {
+                let i = idx as usize * w;
+                l.cur_data[i..i + w].copy_from_slice(&self.c[k2 * w..(k2 + 1) * w]);
+            }
         }
         self.l1_todo = todo;
     }
 
+    /// Level 2 or 3 from the nine level-below rows of each patch, in chunks that stay in cache.
     fn compute_level(&mut self, net: &NativeNet, level: usize) {
         let todo = std::mem::take(&mut self.todo[level]);
-        if todo.is_empty() {
-            self.todo[level] = todo;
-            return;
-        }
         let layer = &net.enc[level];
         let (k, w) = (layer.k, layer.n);
         let cin = k / 9;
-        self.a.clear();
-        self.a.reserve(todo.len() * k);
-        {
-            let below = &self.levels[level - 1];
-            for (_, kids) in &todo {
-                for &kid in kids {
-                    self.a.extend_from_slice(below.row(kid));
+        let g3 = net.rec_ih.n;
+        self.a.resize(CHUNK * k, 0.0);
+        self.c.resize(CHUNK * w, 0.0);
+        let mut gi = vec![0f32; if level == 3 { CHUNK * g3 } else { 0 }];
+        for chunk in todo.chunks(CHUNK) {
+            let m = chunk.len();
+            {
+                let below = &self.levels[level - 1];
+                for (row, (_, kids)) in self.a.chunks_exact_mut(k).zip(chunk) {
+                    for (o, &kid) in kids.iter().enumerate() {
+                        row[o * cin..(o + 1) * cin].copy_from_slice(below.row(kid));
+                    }
                 }
             }
-            debug_assert_eq!(below.width, cin);
-        }
-        self.c.resize(todo.len() * w, 0.0);
-        gemm(&self.a, todo.len(), layer, &mut self.c);
-        math::leaky_slice(&mut self.c[..todo.len() * w]);
-        if level == 3 {
-            // Whole view: the encoder output goes straight through W_ih (with b_ih).
-            let g3 = net.rec_ih.n;
-            let mut gi = vec![0f32; todo.len() * g3];
-            gemm(&self.c, todo.len(), &net.rec_ih, &mut gi);
-            let l = &mut self.levels[3];
-            for (k2, &(idx, _)) in todo.iter().enumerate() {
-                let i = idx as usize * g3;
-                l.cur_data[i..i + g3].copy_from_slice(&gi[k2 * g3..(k2 + 1) * g3]);
-            }
-        } else {
-            let l = &mut self.levels[level];
-            for (k2, &(idx, _)) in todo.iter().enumerate() {
-                let i = idx as usize * w;
-                l.cur_data[i..i + w].copy_from_slice(&self.c[k2 * w..(k2 + 1) * w]);
+            gemm(&self.a, m, layer, &mut self.c);
+            math::leaky_slice(&mut self.c[..m * w]);
+            if level == 3 {
+                // Whole view: the encoder output goes straight through W_ih (with b_ih).
+                gemm(&self.c, m, &net.rec_ih, &mut gi);
+                let l = &mut self.levels[3];
+                for (k2, &(idx, _)) in chunk.iter().enumerate() {
+                    let i = idx as usize * g3;
+                    l.cur_data[i..i + g3].copy_from_slice(&gi[k2 * g3..(k2 + 1) * g3]);
+                }
+            } else {
+                let l = &mut self.levels[level];
+                for (k2, &(idx, _)) in chunk.iter().enumerate() {
+                    let i = idx as usize * w;
+                    l.cur_data[i..i + w].copy_from_slice(&self.c[k2 * w..(k2 + 1) * w]);
+                }
             }
         }
         self.todo[level] = todo;

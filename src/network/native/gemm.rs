@@ -148,7 +148,7 @@ mod x86 {
     use super::{Packed, NR};
     use std::arch::x86_64::*;
 
-    /// Rows of A kept in L2 while all panels are swept.
+    /// Rows of A kept in L2 while all panels are swept (a multiple of the 12-row block).
     const MC: usize = 96;
 
     #[target_feature(enable = "avx512f")]
@@ -199,9 +199,15 @@ mod x86 {
                 let cols = NR.min(n - p * NR);
                 let mut i = i0;
                 while i < i1 {
-                    let r = (i1 - i).min(6);
+                    let r = (i1 - i).min(12);
                     let (aa, oo) = (ap.add(i * k), cp.add(i * n + p * NR));
                     match r {
+                        12 => block512::<12>(aa, k, panel, bias, oo, n, cols),
+                        11 => block512::<11>(aa, k, panel, bias, oo, n, cols),
+                        10 => block512::<10>(aa, k, panel, bias, oo, n, cols),
+                        9 => block512::<9>(aa, k, panel, bias, oo, n, cols),
+                        8 => block512::<8>(aa, k, panel, bias, oo, n, cols),
+                        7 => block512::<7>(aa, k, panel, bias, oo, n, cols),
                         6 => block512::<6>(aa, k, panel, bias, oo, n, cols),
                         5 => block512::<5>(aa, k, panel, bias, oo, n, cols),
                         4 => block512::<4>(aa, k, panel, bias, oo, n, cols),

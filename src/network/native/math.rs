@@ -79,8 +79,64 @@ fn exp_impl(x: &mut [f32]) {
     }
 }
 
+/// Layer 1 at the nine positions of a 5×5 input patch (`cells`: 6 channel bits per cell), written
+/// as the level-2 input row `[(kh, kw)][c_out]` after LeakyReLU. The input is binary, so each
+/// pre-activation is the bias plus the weights `w1[(kh, kw, c_in)][c_out]` of the set inputs,
+/// added in product order: bit for bit the matrix product with 0/1 inputs.
+#[inline(always)]
+fn layer1_impl(cells: &[u8; 25], w1: &[f32], b1: &[f32], row: &mut [f32]) {
+    let c1 = b1.len();
+    let mut l1 = [0f32; 256];
+    let l1 = &mut l1[..c1];
+    for kh in 0..3 {
+        for kw in 0..3 {
+            l1.copy_from_slice(b1);
+            for a in 0..3 {
+                for b in 0..3 {
+                    let v = cells[(kh + a) * 5 + kw + b];
+                    if v == 0 {
+                        continue;
+                    }
+                    for ch in 0..6 {
+                        if v & (1 << ch) != 0 {
+                            let w = &w1[((a * 3 + b) * 6 + ch) * c1..][..c1];
+                            for (x, &y) in l1.iter_mut().zip(w) {
+                                *x += y;
+                            }
+                        }
+                    }
+                }
+            }
+            let o = (kh * 3 + kw) * c1;
+            for (x, &y) in row[o..o + c1].iter_mut().zip(l1.iter()) {
+                *x = leaky(y);
+            }
+        }
+    }
+}
+
+/// See [`layer1_impl`]; at most 256 output channels.
+pub fn layer1_patch(cells: &[u8; 25], w1: &[f32], b1: &[f32], row: &mut [f32]) {
+    assert!(b1.len() <= 256 && row.len() >= 9 * b1.len() && w1.len() >= 54 * b1.len());
+    match level() {
+        #[cfg(target_arch = "x86_64")]
+        2 => unsafe { simd::layer1_512(cells, w1, b1, row) },
+        #[cfg(target_arch = "x86_64")]
+        1 => unsafe { simd::layer1_256(cells, w1, b1, row) },
+        _ => layer1_impl(cells, w1, b1, row),
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 mod simd {
+    #[target_feature(enable = "avx512f")]
+    pub unsafe fn layer1_512(c: &[u8; 25], w: &[f32], b: &[f32], row: &mut [f32]) {
+        super::layer1_impl(c, w, b, row)
+    }
+    #[target_feature(enable = "avx2")]
+    pub unsafe fn layer1_256(c: &[u8; 25], w: &[f32], b: &[f32], row: &mut [f32]) {
+        super::layer1_impl(c, w, b, row)
+    }
     #[target_feature(enable = "avx512f")]
     pub unsafe fn gru512(a: &[f32], e: &[f32], gh: &[f32], h: &[f32], out: &mut [f32]) {
         super::gru_impl(a, e, gh, h, out)
