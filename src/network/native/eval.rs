@@ -21,8 +21,6 @@ const GENERATION_STEPS: u64 = 8;
 const SELF: u8 = 255;
 /// Patches per matrix product: the gathered rows stay in the core's cache.
 const CHUNK: usize = 96;
-pub static DBG: std::sync::Mutex<[f64; 3]> = std::sync::Mutex::new([0.0; 3]);
-pub fn dbg() -> [f64; 3] { *DBG.lock().unwrap() }
 
 #[derive(Default)]
 struct Fx(u64);
@@ -72,9 +70,21 @@ type FxMap<K, V> = HashMap<K, V, BuildHasherDefault<Fx>>;
 /// (agent, top-left corner of the patch on the map, agents bits in the patch).
 #[derive(Clone, Copy, PartialEq, Eq, Hash)]
 struct Key {
-    agent: u32,
-    loc: u32,
-    mask: u128,
+    /// `agent << 32 | loc`.
+    at: u64,
+    mask_lo: u64,
+    mask_hi: u32,
+}
+
+impl Key {
+    #[inline]
+    fn new(agent: u32, loc: u32, mask: u128) -> Key {
+        Key {
+            at: (agent as u64) << 32 | loc as u64,
+            mask_lo: mask as u64,
+            mask_hi: (mask >> 64) as u32,
+        }
+    }
 }
 
 #[inline]
@@ -172,6 +182,8 @@ pub struct NetStats {
     pub seconds_views: f64,
     pub seconds_lookups: f64,
     pub seconds_encoder: f64,
+    /// The encoder's parts: layers 1–2 (layer 1 on the fly), layer 3, layer 4 with `W_ih`.
+    pub seconds_layers: [f64; 3],
     pub seconds_gru: f64,
     pub seconds_comm: f64,
 }
@@ -429,7 +441,7 @@ impl Evaluator {
         let (t2, t3) = {
             let (items, pass_cell) = (&self.items, &self.pass_cell);
             let net = &*net;
-            let work = |sh: &mut Shard| -> (f64, f64) {
+            let work = |sh: &mut Shard| -> [f64; 4] {
                 let t = Instant::now();
                 sh.schedule(items, pass_cell);
                 let t_look = t.elapsed().as_secs_f64();
@@ -439,22 +451,19 @@ impl Evaluator {
                 let t_l3 = t.elapsed().as_secs_f64();
                 sh.compute_level(net, 3);
                 let t_l4 = t.elapsed().as_secs_f64();
-                {
-                    let mut d = DBG.lock().unwrap();
-                    d[0] += t_l2 - t_look;
-                    d[1] += t_l3 - t_l2;
-                    d[2] += t_l4 - t_l3;
-                }
-                (t_look, t.elapsed().as_secs_f64() - t_look)
+                [t_look, t_l2 - t_look, t_l3 - t_l2, t_l4 - t_l3]
             };
-            let times: Vec<(f64, f64)> = if nshards == 1 {
+            let times: Vec<[f64; 4]> = if nshards == 1 {
                 vec![work(&mut self.shards[0])]
             } else {
                 self.shards.par_iter_mut().map(work).collect()
             };
-            let look = times.iter().map(|t| t.0).fold(0.0, f64::max);
-            let enc = times.iter().map(|t| t.1).fold(0.0, f64::max);
-            (look, enc)
+            // The slowest shard's time per phase (shards run side by side).
+            let at = |k: usize| times.iter().map(|t| t[k]).fold(0.0, f64::max);
+            for l in 0..3 {
+                self.stats.seconds_layers[l] += at(l + 1);
+            }
+            (at(0), at(1) + at(2) + at(3))
         };
         self.stats.seconds_lookups += t2;
         self.stats.seconds_encoder += t3;
@@ -610,11 +619,7 @@ impl Shard {
                 } else {
                     mask & !(1u128 << cell)
                 };
-                let (f, new) = self.levels[3].get(Key {
-                    agent,
-                    loc: loc(r0, c0),
-                    mask: pm,
-                });
+                let (f, new) = self.levels[3].get(Key::new(agent, loc(r0, c0), pm));
                 if new {
                     let mut kids = [0u32; 9];
                     for p in 0..3 {
@@ -632,11 +637,7 @@ impl Shard {
 
     /// Level-3 patch of (agent, corner) with `mask` (7×7), scheduling what is missing.
     fn need(&mut self, level: usize, agent: u32, r: i32, c: i32, mask: u128) -> u32 {
-        let (idx, new) = self.levels[level].get(Key {
-            agent,
-            loc: loc(r, c),
-            mask,
-        });
+        let (idx, new) = self.levels[level].get(Key::new(agent, loc(r, c), mask));
         if new {
             if level == 1 {
                 self.l1_todo.push((idx, agent, r, c, mask as u32));

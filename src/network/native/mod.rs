@@ -23,7 +23,7 @@ pub mod proto;
 
 mod eval;
 
-pub use eval::{dbg, Evaluator, NativePolicy, NetStats, Slot};
+pub use eval::{Evaluator, NativePolicy, NetStats, Slot};
 
 use gemm::Packed;
 
