@@ -168,6 +168,19 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         problem.soc_lower_bound(),
         outcome.elapsed.as_secs_f64()
     );
+    if outcome.time_limited {
+        eprintln!("  note: the time limit ran out; the plan is the best found so far (status \"time limit\")");
+    }
+    let not_needed = solution
+        .members
+        .iter()
+        .filter(|m| m.status == "not needed")
+        .count();
+    if not_needed > 0 {
+        eprintln!(
+            "  note: {not_needed} member(s) stopped once the selection was decided (status \"not needed\"; --full-ensemble runs them to the end)"
+        );
+    }
     for (r, m) in outcome.runs.iter().zip(&solution.members) {
         if let Some(s) = &r.stopped {
             eprintln!(

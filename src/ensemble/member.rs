@@ -313,6 +313,11 @@ impl<'a> MemberState<'a> {
         self.strategy_seconds += started.elapsed().as_secs_f64();
     }
 
+    /// Time of the `step_infer` phases so far (zero for the plain step).
+    pub fn step_seconds(&self) -> crate::step::StepSeconds {
+        self.infer.as_ref().map(|s| s.seconds).unwrap_or_default()
+    }
+
     pub fn finish(self) -> MemberRun {
         let goals = &self.instance.goals;
         let arrived = self.pos.iter().zip(goals).filter(|(p, g)| p == g).count();

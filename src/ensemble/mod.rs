@@ -87,6 +87,9 @@ pub struct Profile {
     pub network: f64,
     /// In the decision loops of the members (A*, resolution, AEP, bookkeeping), summed.
     pub strategies: f64,
+    /// Parts of `strategies`: guidance (window test + A*), first resolution, AEP (A* + second
+    /// resolution); the rest of `strategies` is bookkeeping (moves, trajectory, occupancy).
+    pub step: crate::step::StepSeconds,
     /// Network work counters (native backend).
     pub net: NetStats,
 }
@@ -198,6 +201,12 @@ fn lockstep(
         }
     }
     profile.strategies = states.iter().map(|s| s.strategy_seconds).sum();
+    for s in &states {
+        let t = s.step_seconds();
+        profile.step.guidance += t.guidance;
+        profile.step.resolution += t.resolution;
+        profile.step.aep += t.aep;
+    }
     profile.net = eval.stats.clone();
     Ok((
         states.into_iter().map(MemberState::finish).collect(),

@@ -33,6 +33,17 @@ pub struct InferScratch {
     resolver: Resolver,
     free: Vec<bool>,
     q: Vec<QRow>,
+    /// Seconds spent so far in guidance (window test + A*), the first resolution, and AEP
+    /// (its A* calls and second resolution).
+    pub seconds: StepSeconds,
+}
+
+/// Where [`infer_step`]'s time goes.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize)]
+pub struct StepSeconds {
+    pub guidance: f64,
+    pub resolution: f64,
+    pub aep: f64,
 }
 
 impl InferScratch {
@@ -42,6 +53,7 @@ impl InferScratch {
             resolver: Resolver::new(grid, num_agents),
             free: Vec::with_capacity(num_agents),
             q: Vec::with_capacity(num_agents),
+            seconds: StepSeconds::default(),
         }
     }
 }
@@ -87,6 +99,7 @@ pub fn infer_step(
 
     report.guided.clear();
     report.guided.resize(n, false);
+    let t0 = std::time::Instant::now();
     if let Some(kind) = settings.guidance {
         free_of_live_agents(grid, pos, goals, settings.radius, &mut scratch.free);
         guide(
@@ -101,11 +114,17 @@ pub fn infer_step(
         );
     }
 
+    let t1 = std::time::Instant::now();
+    scratch.seconds.guidance += (t1 - t0).as_secs_f64();
     scratch.q.clear();
     scratch.q.extend_from_slice(q);
-    scratch
-        .resolver
-        .resolve(grid, pos, last_act, &mut scratch.q, next, &mut report.first)?;
+    let resolved =
+        scratch
+            .resolver
+            .resolve(grid, pos, last_act, &mut scratch.q, next, &mut report.first);
+    let t2 = std::time::Instant::now();
+    scratch.seconds.resolution += (t2 - t1).as_secs_f64();
+    resolved?;
 
     report.aep = None;
     if let Some(kind) = settings.aep {
@@ -120,8 +139,9 @@ pub fn infer_step(
             kind,
             &mut scratch.astar,
             &mut scratch.resolver,
-        )?;
-        report.aep = Some(aep);
+        );
+        scratch.seconds.aep += t2.elapsed().as_secs_f64();
+        report.aep = Some(aep?);
     }
     Ok(())
 }
