@@ -323,6 +323,16 @@ impl Evaluator {
     /// One network step for every slot (each an episode of the same instance).
     pub fn step(&mut self, grid: &Grid, fields: &GoalFields, slots: &mut [Slot<'_>]) -> Result<()> {
         let started = Instant::now();
+        if grid.height() > 60_000 || grid.width() > 60_000 {
+            return Err(crate::error::Error::usage(
+                format!(
+                    "the native engine handles maps up to 60000 cells a side, not {}x{}",
+                    grid.height(),
+                    grid.width()
+                ),
+                "use --backend ort",
+            ));
+        }
         let net = self.net.clone();
         let hd = net.hidden;
         let g3 = 3 * hd;
