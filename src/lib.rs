@@ -68,6 +68,7 @@
 //! [`ensemble`] (members, selection) → [`solution`] (paths, validation) → [`record`] (step
 //! observers).
 
+pub mod bench;
 pub mod ensemble;
 pub mod error;
 pub mod expert;

@@ -42,7 +42,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::ensemble::{
-    run_all, run_member, select, EnsembleOptions, MemberConfig, MemberRun, Preset,
+    run_all_profiled, run_member, select, Backend, Cut, EnsembleOptions, MemberConfig, MemberRun,
+    Preset, Profile,
 };
 use crate::error::{Error, Result};
 use crate::grid::{Grid, Pos};
@@ -191,6 +192,11 @@ pub struct SolveOptions {
     pub max_steps: Option<usize>,
     /// Worker threads (None = all cores).
     pub threads: Option<usize>,
+    /// Run every member to its own end instead of stopping the others once the selection is
+    /// decided (only changes the non-selected members' reported numbers).
+    pub full_ensemble: bool,
+    /// Return the best result found so far when this much time has passed (status "time limit").
+    pub time_limit: Option<Duration>,
 }
 
 impl SolveOptions {
@@ -206,6 +212,8 @@ impl SolveOptions {
             only_member: None,
             max_steps: None,
             threads: None,
+            full_ensemble: false,
+            time_limit: None,
         }
     }
 
@@ -224,6 +232,16 @@ impl SolveOptions {
     /// Runs member `k` of `members` only.
     pub fn only_member(mut self, k: usize) -> SolveOptions {
         self.only_member = Some(k);
+        self
+    }
+
+    pub fn full_ensemble(mut self, full: bool) -> SolveOptions {
+        self.full_ensemble = full;
+        self
+    }
+
+    pub fn time_limit(mut self, limit: Duration) -> SolveOptions {
+        self.time_limit = Some(limit);
         self
     }
 }
@@ -253,6 +271,10 @@ pub struct Outcome {
     pub max_steps: usize,
     /// Wall-clock time of the ensemble run.
     pub elapsed: Duration,
+    /// Where the time went.
+    pub profile: Profile,
+    /// The time limit cut at least one member.
+    pub time_limited: bool,
 }
 
 /// A loaded model and its reusable ONNX Runtime sessions. `Send + Sync`: share one planner
@@ -260,6 +282,7 @@ pub struct Outcome {
 #[derive(Debug)]
 pub struct Planner {
     sessions: SessionPool,
+    backend: Backend,
 }
 
 impl Planner {
@@ -270,11 +293,29 @@ impl Planner {
         Ok(Planner::new(OnnxModel::load(model)?))
     }
 
-    /// A planner for an already loaded model.
+    /// A planner on the native engine where the model allows it (else ONNX Runtime).
     pub fn new(model: OnnxModel) -> Planner {
-        Planner {
-            sessions: SessionPool::new(model),
+        let sessions = SessionPool::new(model);
+        let backend = if sessions.native().is_ok() {
+            Backend::Native
+        } else {
+            Backend::Ort
+        };
+        Planner { sessions, backend }
+    }
+
+    /// Chooses the engine for solves and replays (fails if the native engine cannot run the
+    /// model).
+    pub fn with_backend(mut self, backend: Backend) -> Result<Planner> {
+        if backend == Backend::Native {
+            self.sessions.native()?;
         }
+        self.backend = backend;
+        Ok(self)
+    }
+
+    pub fn backend(&self) -> Backend {
+        self.backend
     }
 
     /// The model this planner runs.
@@ -376,17 +417,20 @@ impl Planner {
         let (max_steps, members, indices) = Planner::plan(problem, options)?;
         let instance = problem.instance();
         let started = Instant::now();
-        let runs = run_all(
+        let (runs, profile) = run_all_profiled(
             instance,
             problem.fields(),
             &self.sessions,
             &members,
             &EnsembleOptions {
                 max_steps,
-                // More workers than members would only idle (results never depend on it).
-                threads: options.threads.map(|t| t.min(members.len())),
+                threads: options.threads,
+                full: options.full_ensemble,
+                time_limit: options.time_limit,
+                backend: self.backend,
             },
         )?;
+        let time_limited = runs.iter().any(|r| r.cut == Some(Cut::TimeLimit));
         let elapsed = started.elapsed();
         let chosen = select(&runs);
         let mut solution = Solution::new(
@@ -400,6 +444,9 @@ impl Planner {
         solution.selected_member = indices[chosen];
         for (m, &i) in solution.members.iter_mut().zip(&indices) {
             m.index = i;
+        }
+        if time_limited {
+            solution.status = "time limit";
         }
         if let Err(v) = validate(
             &instance.grid,
@@ -423,6 +470,8 @@ impl Planner {
             selected_run: chosen,
             max_steps,
             elapsed,
+            profile,
+            time_limited,
         })
     }
 
@@ -435,6 +484,20 @@ impl Planner {
         max_steps: usize,
         observer: &mut dyn StepObserver,
     ) -> Result<MemberRun> {
+        if self.backend == Backend::Native {
+            let mut policy = crate::network::native::NativePolicy::new(
+                self.sessions.native()?,
+                problem.fields(),
+            );
+            return run_member(
+                problem.instance(),
+                problem.fields(),
+                member,
+                max_steps,
+                &mut policy,
+                observer,
+            );
+        }
         let mut session = self.sessions.get()?;
         let mut policy = session.policy();
         run_member(

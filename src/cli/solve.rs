@@ -52,6 +52,20 @@ pub struct SolveArgs {
     #[arg(long, value_name = "N")]
     pub threads: Option<usize>,
 
+    /// Keep every member running to its own end (default: stop the others once the selection is
+    /// decided; their status is then "not needed").
+    #[arg(long)]
+    pub full_ensemble: bool,
+
+    /// Return the best plan found so far after this many seconds (status "time limit").
+    #[arg(long, value_name = "SECONDS")]
+    pub time_limit: Option<f64>,
+
+    /// Network engine: native (default; shared work, lockstep ensemble) or ort (ONNX Runtime, one
+    /// Run per member and step).
+    #[arg(long, value_enum)]
+    pub backend: Option<eph::ensemble::Backend>,
+
     /// Write the solution JSON here.
     #[arg(long, value_name = "FILE.json")]
     pub out: Option<PathBuf>,
@@ -101,6 +115,8 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         only_member: args.member,
         max_steps: args.max_steps,
         threads: args.threads,
+        full_ensemble: args.full_ensemble,
+        time_limit: time_limit(args.time_limit)?,
     };
     // Check the arguments against the instance before the (slower) model load.
     if let Some(k) = args.member.filter(|&k| k >= options.members.len()) {
@@ -120,7 +136,10 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         ("--plan", args.plan.as_deref()),
         ("--rerun", args.rerun.file.as_deref()),
     ])?;
-    let planner = Planner::load(args.model.clone().unwrap_or_else(default_model))?;
+    let mut planner = Planner::load(args.model.clone().unwrap_or_else(default_model))?;
+    if let Some(b) = args.backend {
+        planner = planner.with_backend(b)?;
+    }
     let outcome = planner.solve(&problem, &options)?;
     let solution = &outcome.solution;
     let chosen = &outcome.members[outcome.selected_run];
@@ -162,6 +181,19 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         problem.soc_lower_bound(),
         outcome.elapsed.as_secs_f64()
     );
+    if outcome.time_limited {
+        eprintln!("  note: the time limit ran out; the plan is the best found so far (status \"time limit\")");
+    }
+    let not_needed = solution
+        .members
+        .iter()
+        .filter(|m| m.status == "not needed")
+        .count();
+    if not_needed > 0 {
+        eprintln!(
+            "  note: {not_needed} member(s) stopped once the selection was decided (status \"not needed\"; --full-ensemble runs them to the end)"
+        );
+    }
     for (r, m) in outcome.runs.iter().zip(&solution.members) {
         if let Some(s) = &r.stopped {
             eprintln!(
@@ -175,6 +207,18 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
     } else {
         Outcome::Unsolved
     })
+}
+
+/// `--time-limit SECONDS` as a duration (positive and finite).
+pub fn time_limit(seconds: Option<f64>) -> Result<Option<std::time::Duration>> {
+    match seconds {
+        None => Ok(None),
+        Some(s) if s.is_finite() && s > 0.0 => Ok(Some(std::time::Duration::from_secs_f64(s))),
+        Some(s) => Err(Error::usage(
+            format!("--time-limit {s} is not a positive number of seconds"),
+            "give e.g. --time-limit 2.5",
+        )),
+    }
 }
 
 fn to_json<T: serde::Serialize>(v: &T) -> Result<String> {
