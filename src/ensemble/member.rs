@@ -242,9 +242,7 @@ impl<'a> MemberState<'a> {
                     &mut self.report,
                 );
                 if let Err(stuck) = r {
-                    let reason = format!(
-                        "conflict resolution cannot finish step {t}: {stuck} (the reference loops forever here, spec quirk Q2)"
-                    );
+                    let reason = format!("step {t}: {stuck} (spec quirk Q2)");
                     observer.on_stopped(&StoppedRecord {
                         t,
                         positions: &self.pos,
