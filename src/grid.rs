@@ -103,8 +103,24 @@ pub struct Grid {
 }
 
 impl Grid {
+    /// Builds a grid from row-major `blocked` flags, or says why it cannot (size mismatch, an
+    /// empty or overflowing size). The checked form for callers that build grids from data.
+    pub fn try_new(height: usize, width: usize, blocked: Vec<bool>) -> crate::error::Result<Grid> {
+        match height.checked_mul(width) {
+            Some(n) if n == blocked.len() && n > 0 => Ok(Grid::new(height, width, blocked)),
+            _ => Err(crate::error::Error::usage(
+                format!(
+                    "a {height} x {width} grid needs {} cells, but {} were given",
+                    height.saturating_mul(width),
+                    blocked.len()
+                ),
+                "give exactly height * width (> 0) blocked flags, row-major",
+            )),
+        }
+    }
+
     /// Builds a grid from row-major `blocked` flags. Panics if the length is not `height * width`
-    /// (a programming error; readers check sizes and report them as input errors first).
+    /// (a programming error; readers check sizes first, and [`Grid::try_new`] reports it instead).
     pub fn new(height: usize, width: usize, blocked: Vec<bool>) -> Grid {
         assert_eq!(blocked.len(), height * width, "grid size mismatch");
         Grid {
@@ -214,6 +230,14 @@ mod tests {
             assert_eq!(Action::from_index(a.index()), a);
         }
         assert_eq!(Action::between(p, Pos::new(5, 3)), None);
+    }
+
+    #[test]
+    fn try_new_reports_size_mismatch() {
+        assert!(Grid::try_new(2, 3, vec![false; 6]).is_ok());
+        assert!(Grid::try_new(2, 3, vec![false; 5]).is_err());
+        assert!(Grid::try_new(0, 3, vec![]).is_err());
+        assert!(Grid::try_new(usize::MAX, 3, vec![]).is_err());
     }
 
     #[test]
