@@ -28,7 +28,7 @@ pub struct RerunArgs {
     pub spawn: bool,
 
     /// Which members to record: best (the selected member) or all (every member, each under its
-    /// own entity path members/<k>_<config>).
+    /// own entity path `members/<k>_<config>`).
     #[arg(
         long = "rerun-members",
         value_enum,

@@ -72,7 +72,7 @@ pub fn run_member(
 }
 
 /// One member's episode as a state machine, so that an ensemble can advance its members in
-/// lockstep: [`MemberState::live`] → network output into [`MemberState::net_mut`] (or
+/// lockstep: [`MemberState::live`] → the network's output for this member (e.g. through
 /// [`MemberState::network_step`]) → [`MemberState::advance`] → … → [`MemberState::finish`].
 pub struct MemberState<'a> {
     instance: &'a Instance,

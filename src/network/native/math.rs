@@ -115,7 +115,7 @@ fn layer1_impl(cells: &[u8; 25], w1: &[f32], b1: &[f32], row: &mut [f32]) {
     }
 }
 
-/// See [`layer1_impl`]; at most 256 output channels.
+/// See `layer1_impl`; at most 256 output channels.
 pub fn layer1_patch(cells: &[u8; 25], w1: &[f32], b1: &[f32], row: &mut [f32]) {
     assert!(b1.len() <= 256 && row.len() >= 9 * b1.len() && w1.len() >= 54 * b1.len());
     match level() {
@@ -175,7 +175,7 @@ fn level() -> u8 {
     })
 }
 
-/// GRU cell (see [`gru_impl`]); `gi_extra` is added to `gi_base` first (the last-action column).
+/// GRU cell (see `gru_impl`); `gi_extra` is added to `gi_base` first (the last-action column).
 pub fn gru(gi_base: &[f32], gi_extra: &[f32], gh: &[f32], h: &[f32], out: &mut [f32]) {
     let hd = h.len();
     assert!(gi_base.len() >= 3 * hd && gi_extra.len() >= 3 * hd && gh.len() >= 3 * hd);
