@@ -36,6 +36,10 @@
 //! - [`Planner::replay`](planner::Planner::replay) re-runs one member with a
 //!   [`record::StepObserver`] that sees every step (positions, Q-values, moves and why each
 //!   agent made them); [`record::trace::Trace`] is the observer behind `eph-solve --trace`.
+//!   With [`SolveOptions::log_steps`](planner::SolveOptions::log_steps) the solve keeps every
+//!   member's steps instead ([`record::log::StepLog`]), so no second rollout is needed.
+//! - [`imitation`]: the grid side of training (rollouts through the real decision loop, expert
+//!   labels, the on-disk training set behind `eph-solve collect` and `models/train.py`).
 //!
 //! ## Guarantees
 //!
@@ -73,6 +77,7 @@ pub mod ensemble;
 pub mod error;
 pub mod expert;
 pub mod grid;
+pub mod imitation;
 pub mod instance;
 pub mod network;
 pub mod observe;

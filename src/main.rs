@@ -1,7 +1,8 @@
 //! `eph-solve`: the command-line front end.
 //!
 //! Without a subcommand it solves one instance (`eph-solve --model M.onnx --scen F.scen`);
-//! subcommands: `inspect` (instance summary as JSON) and `gen` (seeded instance generators).
+//! subcommands: `inspect` (instance summary as JSON), `gen` (seeded instance generators),
+//! `bench` (benchmark suites) and `collect` (imitation-learning data for `models/train.py`).
 //!
 //! Exit codes: 0 success (for a solve: every agent reached its goal); 1 a solve where no ensemble
 //! member succeeded (output files are still written, with `"success": false`); 2 bad input or
@@ -38,6 +39,8 @@ enum Command {
     Gen(cli::gen::GenArgs),
     /// Benchmark a suite (test sets or scen files): quality and speed per setting.
     Bench(cli::bench::BenchArgs),
+    /// Roll out episodes and label them with the expert: training data for models/train.py.
+    Collect(cli::collect::CollectArgs),
 }
 
 fn main() -> ExitCode {
@@ -46,6 +49,7 @@ fn main() -> ExitCode {
         Some(Command::Inspect(args)) => cli::inspect::run(args),
         Some(Command::Gen(args)) => cli::gen::run(args),
         Some(Command::Bench(args)) => cli::bench::run(args),
+        Some(Command::Collect(args)) => cli::collect::run(args),
         None => match cli::solve::run(&cli.solve) {
             Ok(cli::solve::Outcome::Solved) => Ok(()),
             Ok(cli::solve::Outcome::Unsolved) => return ExitCode::from(cli::EXIT_UNSOLVED),

@@ -52,6 +52,7 @@ use crate::instance::{Instance, Source};
 use crate::network::{OnnxModel, SessionPool};
 use crate::observe::distance::UNREACHABLE;
 use crate::observe::GoalFields;
+use crate::record::log::StepLog;
 use crate::record::StepObserver;
 use crate::solution::validate::validate;
 use crate::solution::Solution;
@@ -197,7 +198,14 @@ pub struct SolveOptions {
     pub full_ensemble: bool,
     /// Return the best result found so far when this much time has passed (status "time limit").
     pub time_limit: Option<Duration>,
+    /// Keep every member's steps in [`Outcome::runs`] (`MemberRun::log`), so that traces and
+    /// recordings need no second rollout. Skipped (logs stay `None`) where the logs of all members
+    /// would take more than [`MAX_LOG_BYTES`].
+    pub log_steps: bool,
 }
+
+/// The most memory step logs may take in one solve.
+pub const MAX_LOG_BYTES: u64 = 1 << 30;
 
 impl SolveOptions {
     /// The reference's preset for this kind of map (see [`default_preset`]).
@@ -214,6 +222,7 @@ impl SolveOptions {
             threads: None,
             full_ensemble: false,
             time_limit: None,
+            log_steps: false,
         }
     }
 
@@ -237,6 +246,12 @@ impl SolveOptions {
 
     pub fn full_ensemble(mut self, full: bool) -> SolveOptions {
         self.full_ensemble = full;
+        self
+    }
+
+    /// See [`SolveOptions::log_steps`].
+    pub fn log_steps(mut self, log: bool) -> SolveOptions {
+        self.log_steps = log;
         self
     }
 
@@ -417,6 +432,9 @@ impl Planner {
         let (max_steps, members, indices) = Planner::plan(problem, options)?;
         let instance = problem.instance();
         let started = Instant::now();
+        let log_bytes = (max_steps as u64)
+            .saturating_mul(members.len() as u64)
+            .saturating_mul(StepLog::bytes_per_step(instance.num_agents()) as u64);
         let (runs, profile) = run_all_profiled(
             instance,
             problem.fields(),
@@ -428,6 +446,7 @@ impl Planner {
                 full: options.full_ensemble,
                 time_limit: options.time_limit,
                 backend: self.backend,
+                log_steps: options.log_steps && log_bytes <= MAX_LOG_BYTES,
             },
         )?;
         let time_limited = runs.iter().any(|r| r.cut == Some(Cut::TimeLimit));

@@ -555,6 +555,22 @@ fn generators_are_reproducible_and_reachable() {
             "--seed",
             "4",
         ],
+        vec![
+            "gen",
+            "rooms",
+            "--height",
+            "30",
+            "--width",
+            "41",
+            "--room",
+            "7",
+            "--clutter",
+            "0.1",
+            "--agents",
+            "25",
+            "--seed",
+            "5",
+        ],
     ];
     for args in &runs {
         let (a, b) = (tmp("gen-a"), tmp("gen-b"));
@@ -1838,4 +1854,133 @@ fn misbehaving_models_never_give_invalid_plans() {
         "{err}"
     );
     assert!(err.contains("do not match N=3"), "{err}");
+}
+
+fn le_u32(b: &[u8]) -> Vec<u32> {
+    b.chunks_exact(4)
+        .map(|c| u32::from_le_bytes(c.try_into().unwrap()))
+        .collect()
+}
+
+/// `eph-solve collect`: reproducible, self-consistent imitation data whose labels are legal
+/// moves and whose expert-driven episodes reach every goal.
+#[test]
+fn collect_writes_consistent_reproducible_labelled_data() {
+    let model = repo("tests/fixtures/random-eph-seed0.onnx");
+    let (a, b) = (tmp("collect-a"), tmp("collect-b"));
+    let args = |out: &Path| {
+        vec![
+            "collect".to_string(),
+            "--model".into(),
+            s(&model).into(),
+            "--out".into(),
+            s(out).into(),
+            "--episodes".into(),
+            "6".into(),
+            "--first".into(),
+            "40".into(),
+            "--expert-share".into(),
+            "0.5".into(),
+            "--max-agents".into(),
+            "12".into(),
+            "--threads".into(),
+            "2".into(),
+        ]
+    };
+    let meta_a = ok_json(&args(&a).iter().map(String::as_str).collect::<Vec<_>>());
+    ok_json(&args(&b).iter().map(String::as_str).collect::<Vec<_>>());
+    for f in [
+        "obs.u8",
+        "hidden.f32",
+        "label.u8",
+        "teams.i64",
+        "edges.u32",
+        "episodes.jsonl",
+    ] {
+        assert_eq!(
+            std::fs::read(a.join(f)).unwrap(),
+            std::fs::read(b.join(f)).unwrap(),
+            "{f} differs between two identical runs"
+        );
+    }
+    let n = meta_a["samples"].as_u64().unwrap() as usize;
+    let h = meta_a["hidden"].as_u64().unwrap() as usize;
+    let read = |f: &str| std::fs::read(a.join(f)).unwrap();
+    assert_eq!(read("obs.u8").len(), n * 6 * 81);
+    assert_eq!(read("hidden.f32").len(), n * h * 4);
+    assert_eq!(read("q.f32").len(), n * 5 * 4);
+    let labels = read("label.u8");
+    let pos: Vec<i32> = le_u32(&read("pos.i32"))
+        .into_iter()
+        .map(|x| x as i32)
+        .collect();
+    let obs = read("obs.u8");
+    let teams: Vec<i64> = read("teams.i64")
+        .chunks_exact(8)
+        .map(|c| i64::from_le_bytes(c.try_into().unwrap()))
+        .collect();
+    assert_eq!(teams.len() / 4, meta_a["teams"].as_u64().unwrap() as usize);
+    let (mut next_sample, mut next_edge) = (0i64, 0i64);
+    for t in teams.chunks_exact(4) {
+        assert_eq!(
+            (t[0], t[2]),
+            (next_sample, next_edge),
+            "teams are contiguous"
+        );
+        next_sample += t[1];
+        next_edge += t[3];
+    }
+    assert_eq!(next_sample as usize, n);
+    let edges = le_u32(&read("edges.u32"));
+    assert_eq!(edges.len() / 2, next_edge as usize);
+    // Every edge joins two agents of its team within the 9x9 view.
+    for t in teams.chunks_exact(4) {
+        for e in edges[2 * t[2] as usize..2 * (t[2] + t[3]) as usize].chunks_exact(2) {
+            let (i, j) = (t[0] as usize + e[0] as usize, t[0] as usize + e[1] as usize);
+            assert!(e[0] < t[1] as u32 && e[1] < t[1] as u32 && i != j);
+            assert!(
+                (pos[2 * i] - pos[2 * j]).abs() <= 4
+                    && (pos[2 * i + 1] - pos[2 * j + 1]).abs() <= 4
+            );
+        }
+    }
+    // A labelled move never enters a visible obstacle (channel 1 of the agent's own view).
+    let mut labelled = 0;
+    for (k, &l) in labels.iter().enumerate() {
+        if l == 255 {
+            continue;
+        }
+        labelled += 1;
+        let (dr, dc) = [(-1, 0), (1, 0), (0, -1), (0, 1), (0, 0)][l as usize];
+        let cell = 81 + (4 + dr) as usize * 9 + (4 + dc) as usize;
+        assert_eq!(
+            obs[k * 486 + cell],
+            0,
+            "sample {k}: label {l} enters an obstacle"
+        );
+    }
+    assert_eq!(labelled, meta_a["labelled"].as_u64().unwrap() as usize);
+    let episodes: Vec<serde_json::Value> = std::fs::read_to_string(a.join("episodes.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(episodes.len(), 6);
+    assert!(episodes.iter().any(|e| e["driver"] == "expert"));
+    assert!(episodes.iter().any(|e| e["driver"] == "policy"));
+    for e in episodes.iter().filter(|e| e["driver"] == "expert") {
+        assert_eq!(e["solved"], true, "expert episode {e}");
+    }
+    let err = fails(&[
+        "collect",
+        "--model",
+        s(&model),
+        "--out",
+        s(&a),
+        "--episodes",
+        "1",
+        "--expert-share",
+        "2",
+    ]);
+    assert!(err.contains("--expert-share"), "{err}");
 }

@@ -350,15 +350,15 @@ json.dump({"entities": sorted(entities), "static": sorted(static), "agents": age
         assert_eq!(cells_at(&r, &entity, makespan), path_cells(&sol, makespan));
     }
 
-    /// What recording costs, on the 64-agent warehouse test set (instance 0, 512 steps): the
-    /// solve, a plain replay of the selected member, and the replay recorded to a file.
+    /// What recording costs, on the 64-agent warehouse test set (instance 0, 128-step cap): a
+    /// plain solve against a solve that keeps step logs plus the recording made from them,
+    /// alternated. Run it on a quiet machine.
     #[test]
     #[ignore = "measurement; run: cargo test --test rerun -- --ignored --nocapture"]
     fn recording_overhead_on_a_64_agent_warehouse() {
         use eph::instance::Source;
         use eph::planner::{Planner, Problem, SolveOptions};
         use eph::record::rerun::{record_solve, Members, Sink};
-        use eph::record::NoObserver;
 
         let shared = std::env::var_os("EPH_SHARED")
             .map(PathBuf::from)
@@ -369,22 +369,29 @@ json.dump({"entities": sorted(entities), "static": sorted(static), "agents": age
         })
         .expect("the shared warehouse test set ($EPH_SHARED or ../shared)");
         let planner = Planner::load(repo().join("models/eph.onnx")).unwrap();
-        let outcome = planner
-            .solve(&problem, &SolveOptions::for_problem(&problem))
-            .unwrap();
-        let member = outcome.members[outcome.selected_run];
+        // Capped at 128 steps so that a run takes seconds even with weights that never finish.
+        let plain = SolveOptions::for_problem(&problem).max_steps(128);
+        let logged = plain.clone().log_steps(true);
         let dir = scratch("overhead");
         let rrd = dir.join("warehouse64.rrd");
-        for round in 0..2 {
+        // Alternate plain and recorded solves so that machine noise hits both alike.
+        let (mut base, mut total) = (Vec::new(), Vec::new());
+        for round in 0..5 {
             let t = Instant::now();
-            planner
-                .replay(&problem, &member, outcome.max_steps, &mut NoObserver)
-                .unwrap();
-            let plain = t.elapsed().as_secs_f64();
+            let outcome = planner.solve(&problem, &plain).unwrap();
+            let solve = t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            let with_log = planner.solve(&problem, &logged).unwrap();
+            let solve_logged = t.elapsed().as_secs_f64();
+            assert_eq!(
+                with_log.solution.positions(),
+                outcome.solution.positions(),
+                "logging changed the solve"
+            );
             let report = record_solve(
                 &planner,
                 &problem,
-                &outcome,
+                &with_log,
                 &[Sink::File(rrd.clone())],
                 Members::Best,
             )
@@ -392,20 +399,29 @@ json.dump({"entities": sorted(entities), "static": sorted(static), "agents": age
             let recorded = report.elapsed.as_secs_f64();
             let steps = report.members[0].steps;
             let logging = report.members[0].logging.as_secs_f64();
+            base.push(solve);
+            total.push(solve_logged + recorded);
             eprintln!(
-                "round {round}: solve {:.2}s ({} members); replay {plain:.2}s; replay + recording \
-                 {recorded:.2}s (+{:.1}% over the replay, {:.1}% of the solve); logging in the \
-                 callbacks {logging:.3}s = {:.0} us/step over {steps} steps ({:.2}% of the solve); \
-                 file {:.2} MB",
-                outcome.elapsed.as_secs_f64(),
+                "round {round}: solve {solve:.3}s ({} members, {} steps); solve with step logs \
+                 {solve_logged:.3}s; recording from the logs {recorded:.3}s (logging in the \
+                 callbacks {logging:.3}s = {:.0} us/step); overhead {:+.1}% of the solve; file \
+                 {:.2} MB",
                 outcome.members.len(),
-                100.0 * (recorded - plain) / plain,
-                100.0 * recorded / outcome.elapsed.as_secs_f64(),
-                logging * 1e6 / steps as f64,
-                100.0 * logging / outcome.elapsed.as_secs_f64(),
+                steps,
+                logging * 1e6 / steps.max(1) as f64,
+                100.0 * (solve_logged + recorded - solve) / solve,
                 report.files[0].1 as f64 / 1e6,
             );
         }
+        let median = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let (b, t) = (median(&mut base), median(&mut total));
+        eprintln!(
+            "median: solve {b:.3}s, solve + recording {t:.3}s: overhead {:+.1}%",
+            100.0 * (t - b) / b
+        );
     }
 
     /// A real viewer renders the recording headless (software Vulkan); skips, with the reason,

@@ -260,6 +260,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 threads: args.threads,
                 full_ensemble: args.full_ensemble,
                 time_limit,
+                log_steps: false,
             };
             cap = Planner::step_cap(&problem, &options)?;
             // Side by side: each engine solves the instance in turn.

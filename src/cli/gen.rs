@@ -5,7 +5,8 @@ use std::path::{Path, PathBuf};
 
 use clap::{Args, Subcommand};
 use eph::instance::generate::{
-    random_instance, warehouse_instance, Generated, RandomParams, WarehouseParams,
+    random_instance, rooms_instance, warehouse_instance, Generated, RandomParams, RoomsParams,
+    WarehouseParams,
 };
 use eph::{Error, Result};
 use serde::Serialize;
@@ -22,6 +23,8 @@ pub enum GenKind {
     Random(RandomArgs),
     /// Warehouse: a grid of shelf blocks with aisles inside a free docking border.
     Warehouse(WarehouseArgs),
+    /// Rooms and doors with scattered clutter (a game-map-like layout).
+    Rooms(RoomsArgs),
 }
 
 /// Arguments every generator shares.
@@ -77,6 +80,24 @@ pub struct WarehouseArgs {
     pub common: CommonArgs,
 }
 
+#[derive(Args, Debug)]
+pub struct RoomsArgs {
+    /// Map height in cells.
+    #[arg(long, value_name = "H")]
+    pub height: usize,
+    /// Map width in cells.
+    #[arg(long, value_name = "W")]
+    pub width: usize,
+    /// Side of one room including its wall (at least 3).
+    #[arg(long, value_name = "R", default_value_t = 8)]
+    pub room: usize,
+    /// Fraction of free cells turned into scattered obstacles, in [0, 0.5).
+    #[arg(long, value_name = "F", default_value_t = 0.05)]
+    pub clutter: f64,
+    #[command(flatten)]
+    pub common: CommonArgs,
+}
+
 /// What `gen` prints.
 #[derive(Serialize, Debug)]
 struct Written {
@@ -123,6 +144,21 @@ pub fn run(args: &GenArgs) -> Result<()> {
                 p.aisle,
                 p.border,
                 p.seed
+            );
+            (g, &a.common, name)
+        }
+        GenKind::Rooms(a) => {
+            let g = rooms_instance(&RoomsParams {
+                height: a.height,
+                width: a.width,
+                room: a.room,
+                clutter: a.clutter,
+                agents: a.common.agents,
+                seed: a.common.seed,
+            })?;
+            let name = format!(
+                "rooms-{}x{}-r{}-c{:.2}-s{}",
+                a.height, a.width, a.room, a.clutter, a.common.seed
             );
             (g, &a.common, name)
         }

@@ -1,6 +1,7 @@
 //! Subcommands of `eph-solve`, one module each, and the arguments they share.
 
 pub mod bench;
+pub mod collect;
 pub mod gen;
 pub mod inspect;
 pub mod rerun;

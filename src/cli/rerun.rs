@@ -110,7 +110,7 @@ pub fn record(
         .map(|(p, n)| format!(" to {} ({:.2} MB)", p.display(), *n as f64 / 1e6))
         .collect();
     eprintln!(
-        "rerun: recorded {} member(s), {steps} steps, recording id {}{}; {:.2}s replay + recording, of which {:.3}s logging ({:.1} us/step)",
+        "rerun: recorded {} member(s), {steps} steps, recording id {}{}; {:.2}s to record (from the solve's step logs), of which {:.3}s logging ({:.1} us/step)",
         report.members.len(),
         report.recording_id,
         files.join(","),

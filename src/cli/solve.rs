@@ -117,6 +117,8 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         threads: args.threads,
         full_ensemble: args.full_ensemble,
         time_limit: time_limit(args.time_limit)?,
+        // Recordings and traces read the members' steps from the solve itself (no replay).
+        log_steps: args.rerun.wanted() || args.trace.is_some(),
     };
     // Check the arguments against the instance before the (slower) model load.
     if let Some(k) = args.member.filter(|&k| k >= options.members.len()) {
@@ -150,8 +152,15 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
     }
     if let Some(path) = &args.trace {
         let mut trace = Trace::default();
-        let again = planner.replay(&problem, chosen, outcome.max_steps, &mut trace)?;
-        if again.trajectory != outcome.runs[outcome.selected_run].trajectory {
+        let selected = &outcome.runs[outcome.selected_run];
+        let again = match &selected.log {
+            Some(log) => {
+                log.replay(&mut trace);
+                None
+            }
+            None => Some(planner.replay(&problem, chosen, outcome.max_steps, &mut trace)?),
+        };
+        if again.is_some_and(|again| again.trajectory != selected.trajectory) {
             return Err(Error::Runtime {
                 message: "internal error: replaying the selected member for --trace gave a different episode".into(),
                 fix: "this is a bug in eph; please report it".into(),

@@ -8,6 +8,7 @@ use crate::grid::{Action, Pos};
 use crate::instance::Instance;
 use crate::network::{NetOutput, Policy, StepInput};
 use crate::observe::{observe, GoalFields, Occupancy};
+use crate::record::log::{StepLog, Tee};
 use crate::record::{Reason, StepObserver, StepRecord, StoppedRecord};
 use crate::step::plain::{plain_step, PlainReport};
 use crate::step::{infer_step, InferReport, InferScratch, InferSettings};
@@ -39,6 +40,9 @@ pub struct MemberRun {
     /// Set when the ensemble ended this member early (early stop or time limit).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub cut: Option<Cut>,
+    /// Every step, when the solve was asked to log them (for recordings without a replay).
+    #[serde(skip)]
+    pub log: Option<StepLog>,
 }
 
 /// Why a member's episode was cut short by the ensemble (not by the member itself).
@@ -97,6 +101,7 @@ pub struct MemberState<'a> {
     stopped: Option<Stopped>,
     done: bool,
     cut: Option<Cut>,
+    log: Option<StepLog>,
     /// Hidden state for batched (native) evaluation; unused with a [`Policy`].
     pub hidden: Vec<f32>,
     /// Seconds spent in [`MemberState::advance`] (strategies and bookkeeping).
@@ -144,6 +149,7 @@ impl<'a> MemberState<'a> {
             stopped: None,
             done: false,
             cut: None,
+            log: None,
             hidden: Vec::new(),
             strategy_seconds: 0.0,
         }
@@ -220,8 +226,23 @@ impl<'a> MemberState<'a> {
         )
     }
 
+    /// Keeps a copy of every following step in the finished run ([`MemberRun::log`]).
+    pub fn keep_log(&mut self) {
+        self.log.get_or_insert_with(StepLog::default);
+    }
+
     /// The decision loop for the current step, from the network output already in place.
     pub fn advance(&mut self, observer: &mut dyn StepObserver) {
+        match self.log.take() {
+            Some(mut log) => {
+                self.advance_with(&mut Tee(observer, &mut log));
+                self.log = Some(log);
+            }
+            None => self.advance_with(observer),
+        }
+    }
+
+    fn advance_with(&mut self, observer: &mut dyn StepObserver) {
         let started = std::time::Instant::now();
         let grid = &*self.instance.grid;
         let goals = &self.instance.goals;
@@ -327,6 +348,7 @@ impl<'a> MemberState<'a> {
             trajectory: self.trajectory,
             stopped: self.stopped,
             cut: self.cut,
+            log: self.log,
         }
     }
 }

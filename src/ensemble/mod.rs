@@ -63,6 +63,8 @@ pub struct EnsembleOptions {
     /// Stop all members when this much time has passed (members then carry [`Cut::TimeLimit`]).
     pub time_limit: Option<Duration>,
     pub backend: Backend,
+    /// Keep every member's steps in its run ([`MemberRun::log`]).
+    pub log_steps: bool,
 }
 
 impl EnsembleOptions {
@@ -74,6 +76,7 @@ impl EnsembleOptions {
             full: false,
             time_limit: None,
             backend: Backend::Native,
+            log_steps: false,
         }
     }
 }
@@ -150,7 +153,13 @@ fn lockstep(
     let mut eval = Evaluator::new(sessions.native()?);
     let mut states: Vec<MemberState> = members
         .iter()
-        .map(|c| MemberState::new(instance, fields, c, options.max_steps))
+        .map(|c| {
+            let mut s = MemberState::new(instance, fields, c, options.max_steps);
+            if options.log_steps {
+                s.keep_log();
+            }
+            s
+        })
         .collect();
     let mut profile = Profile::default();
     loop {
@@ -229,6 +238,9 @@ fn independent(
             let mut session = sessions.get()?;
             let mut policy = session.policy();
             let mut state = MemberState::new(instance, fields, config, options.max_steps);
+            if options.log_steps {
+                state.keep_log();
+            }
             use crate::network::Policy;
             policy.reset(instance.num_agents());
             let mut net = 0.0;
@@ -267,6 +279,7 @@ mod tests {
             trajectory: Vec::new(),
             stopped: None,
             cut: None,
+            log: None,
         }
     }
 

@@ -677,3 +677,91 @@ mod tests {
         assert_eq!(t, "version 1\n2\tx.map\t9\t2\t0\t0\t8\t1\t8.41421356\n");
     }
 }
+
+/// Parameters of [`rooms_instance`].
+#[derive(Clone, Debug, PartialEq)]
+pub struct RoomsParams {
+    pub height: usize,
+    pub width: usize,
+    /// Side of one room including its wall, in cells (≥ 3).
+    pub room: usize,
+    /// Fraction of the remaining free cells turned into scattered obstacles, in `[0, 0.5)`.
+    pub clutter: f64,
+    pub agents: usize,
+    pub seed: u64,
+}
+
+/// Rooms and doors (a game-map-like layout of our own): walls every `room` cells in both
+/// directions, one or two doors (1–2 cells wide) in each wall segment between neighbouring rooms,
+/// scattered clutter, then reduced to the largest 4-connected region. Starts and goals as in
+/// [`random_instance`].
+pub fn rooms_instance(p: &RoomsParams) -> Result<Generated> {
+    let (h, w) = (p.height, p.width);
+    if p.room < 3 || h < p.room || w < p.room || h.saturating_mul(w) > MAX_MAP_CELLS {
+        return Err(Error::usage(
+            format!("rooms layout {h}x{w} with rooms of {}", p.room),
+            "choose a room side of at least 3 and a map at least one room large",
+        ));
+    }
+    if !(p.clutter.is_finite() && (0.0..0.5).contains(&p.clutter)) {
+        return Err(Error::usage(
+            format!("clutter {} is not in [0, 0.5)", p.clutter),
+            "pass a fraction such as 0.1",
+        ));
+    }
+    check_agents(p.agents)?;
+    let mut rng = Rng::new(p.seed);
+    let mut blocked = vec![false; h * w];
+    let r = p.room;
+    for row in 0..h {
+        for col in 0..w {
+            if (row % r == r - 1 && row + 1 < h) || (col % r == r - 1 && col + 1 < w) {
+                blocked[row * w + col] = true;
+            }
+        }
+    }
+    // Doors: each wall segment between two rooms gets 1-2 openings of width 1-2.
+    let open_door = |blocked: &mut [bool], cells: &[usize], rng: &mut Rng| {
+        let len = cells.len();
+        if len == 0 {
+            return;
+        }
+        for _ in 0..1 + rng.below(2) {
+            let width = (1 + rng.below(2) as usize).min(len);
+            let at = rng.below((len - width + 1) as u64) as usize;
+            for &c in &cells[at..at + width] {
+                blocked[c] = false;
+            }
+        }
+    };
+    for wall_row in (r - 1..h - 1).step_by(r) {
+        for c0 in (0..w).step_by(r) {
+            let cells: Vec<usize> = (c0..(c0 + r - 1).min(w))
+                .map(|c| wall_row * w + c)
+                .collect();
+            open_door(&mut blocked, &cells, &mut rng);
+        }
+    }
+    for wall_col in (r - 1..w - 1).step_by(r) {
+        for r0 in (0..h).step_by(r) {
+            let cells: Vec<usize> = (r0..(r0 + r - 1).min(h))
+                .map(|row| row * w + wall_col)
+                .collect();
+            open_door(&mut blocked, &cells, &mut rng);
+        }
+    }
+    let threshold = (p.clutter * (1u64 << 32) as f64) as u64;
+    for b in blocked.iter_mut() {
+        if !*b && (rng.next_u64() >> 32) < threshold {
+            *b = true;
+        }
+    }
+    keep_largest_region(h, w, &mut blocked);
+    let grid = Grid::new(h, w, blocked);
+    let (starts, goals) = place_agents(&grid, p.agents, &mut rng)?;
+    Ok(Generated {
+        grid,
+        starts,
+        goals,
+    })
+}

@@ -1,7 +1,9 @@
 //! Step observers: the solver reports every step to a [`StepObserver`], so traces and recorders
-//! are plug-ins and the decision loop knows nothing about files or viewers: [`trace`] (JSON) and,
-//! with the cargo feature `rerun` (on by default), `rerun` (Rerun recordings).
+//! are plug-ins and the decision loop knows nothing about files or viewers: [`trace`] (JSON),
+//! [`log`] (owned copies kept by the solve, replayed into the others later) and, with the cargo
+//! feature `rerun` (on by default), `rerun` (Rerun recordings).
 
+pub mod log;
 #[cfg(feature = "rerun")]
 pub mod rerun;
 pub mod trace;

@@ -1119,8 +1119,9 @@ pub struct RecordReport {
     pub files: Vec<(PathBuf, u64)>,
 }
 
-/// Records a finished solve: replays the selected member (or every member) with a
-/// [`MemberRecorder`], checks each replay against the solve, and logs scene, summary and blueprint.
+/// Records a finished solve: feeds the selected member (or every member) to a [`MemberRecorder`]
+/// from the solve's step logs (`SolveOptions::log_steps`), or by replaying it where the solve kept
+/// none; checks each against the solve, and logs scene, summary and blueprint.
 pub fn record_solve(
     planner: &Planner,
     problem: &Problem,
@@ -1155,12 +1156,18 @@ pub fn record_solve(
         .par_iter()
         .map(|&r| {
             let mut recorder = recording.member(indices[r], &outcome.members[r])?;
-            planner.replay(
-                problem,
-                &outcome.members[r],
-                outcome.max_steps,
-                &mut recorder,
-            )?;
+            match &outcome.runs[r].log {
+                // The solve kept this member's steps: no second rollout.
+                Some(log) => log.replay(&mut recorder),
+                None => {
+                    planner.replay(
+                        problem,
+                        &outcome.members[r],
+                        outcome.max_steps,
+                        &mut recorder,
+                    )?;
+                }
+            }
             recorder.finish(Some(&outcome.runs[r]))
         })
         .collect::<Result<Vec<_>>>()?;

@@ -1,0 +1,464 @@
+#!/usr/bin/env python3
+"""Train the default EPH model here, on CPU, by imitation of a LaCAM expert with DAgger.
+
+    python models/train.py --work WORKDIR [--seed 0] [--rounds 4] ...     # everything, from scratch
+
+The grid side (maps, observations, the EPH decision loop, the expert) is the Rust engine:
+`eph-solve collect` rolls episodes out and writes the states (see src/imitation/dataset.rs for the
+format). This file only learns: the network is the official architecture (eph_arch.EPHNet), trained
+on the same inputs the solver feeds it, including the rollout's hidden state and communication mask.
+
+Round 0 follows the expert's plans (behaviour cloning); every later round rolls the current model
+out through randomly drawn ensemble members and labels the states it visits (DAgger), keeping all
+earlier data. Loss per agent:
+  - cross-entropy of softmax(advantage) against 0.9 x the expert's action + 0.1 x a prior over the
+    other actions (distance-reducing > stay > other free moves > blocked), so the runner-up actions
+    that conflict resolution falls back to are ranked sensibly;
+  - the state value regresses the agent's remaining steps in the expert's plan (/32), so that Q,
+    which conflict resolution compares between agents, carries how far each agent still has to go.
+    The sign and scale of that term in the exported Q (who wins a conflict) is chosen on held-out
+    generated instances at the end (--priority-grid), never on the evaluation sets.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import shutil
+import subprocess
+import sys
+import time
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+import numpy as np  # noqa: E402
+
+REPO = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+CTG_SCALE = 32.0
+
+
+# ----------------------------------------------------------------------------------------------
+# Data
+# ----------------------------------------------------------------------------------------------
+
+
+class Round:
+    """One `eph-solve collect` folder, memory-mapped."""
+
+    def __init__(self, path: str):
+        self.path = path
+        with open(os.path.join(path, "meta.json")) as f:
+            self.meta = json.load(f)
+        h = int(self.meta["hidden"])
+        m = lambda name, dt, shape: np.memmap(os.path.join(path, name), dtype=dt, mode="r").reshape(shape)  # noqa: E731
+        s = int(self.meta["samples"])
+        self.obs = m("obs.u8", np.uint8, (s, 6, 9, 9))
+        self.last_act = m("last_act.u8", np.uint8, (s,))
+        self.hidden = m("hidden.f32", np.float32, (s, h))
+        self.pos = m("pos.i32", np.int32, (s, 2))
+        self.label = m("label.u8", np.uint8, (s,))
+        self.ctg = m("ctg.f32", np.float32, (s,))
+        self.dist = m("dist.f32", np.float32, (s,))
+        self.q = m("q.f32", np.float32, (s, 5))
+        self.teams = m("teams.i64", np.int64, (-1, 4))
+        e = int(self.meta["edges"])
+        self.edges = m("edges.u32", np.uint32, (e, 2)) if e else np.zeros((0, 2), np.uint32)
+        if self.teams.shape[0] != int(self.meta["teams"]):
+            raise SystemExit(f"error: {path}: teams.i64 holds {self.teams.shape[0]} teams, meta.json says "
+                             f"{self.meta['teams']}\nfix: re-run eph-solve collect into an empty folder")
+
+
+def team_batches(rounds, rng, agents_per_batch: int):
+    """Yields lists of (round, team) with about `agents_per_batch` agents each, shuffled."""
+    items = [(ri, ti) for ri, r in enumerate(rounds) for ti in range(r.teams.shape[0])
+             if (r.label[r.teams[ti, 0]:r.teams[ti, 0] + r.teams[ti, 1]] != 255).any()]
+    order = rng.permutation(len(items))
+    batch, n = [], 0
+    for k in order:
+        ri, ti = items[k]
+        batch.append((ri, ti))
+        n += int(rounds[ri].teams[ti, 1])
+        if n >= agents_per_batch:
+            yield batch
+            batch, n = [], 0
+    if batch:
+        yield batch
+
+
+def gather(rounds, batch, torch):
+    """Stacks a batch of teams into tensors."""
+    obs, la, hid, pos, lab, ctg, dist, q, spans = [], [], [], [], [], [], [], [], []
+    start = 0
+    for ri, ti in batch:
+        r = rounds[ri]
+        s0, n, e0, ne = (int(x) for x in r.teams[ti])
+        sl = slice(s0, s0 + n)
+        obs.append(r.obs[sl])
+        la.append(r.last_act[sl])
+        hid.append(r.hidden[sl])
+        pos.append(r.pos[sl])
+        lab.append(r.label[sl])
+        ctg.append(r.ctg[sl])
+        dist.append(r.dist[sl])
+        q.append(r.q[sl])
+        spans.append((start, n, np.asarray(r.edges[e0:e0 + ne], dtype=np.int64)))
+        start += n
+    cat = np.concatenate
+    la = cat(la).astype(np.int64)
+    onehot = np.zeros((la.shape[0], 6), np.float32)
+    onehot[np.arange(la.shape[0]), la] = 1.0
+    t = torch.from_numpy
+    return {
+        "obs": t(cat(obs).astype(np.float32)),
+        "last_act": t(onehot[:, :5].copy()),
+        "hidden": t(cat(hid).copy()),
+        "pos": t(cat(pos).astype(np.int64)),
+        "label": t(cat(lab).astype(np.int64)),
+        "ctg": t(cat(ctg).copy()),
+        "dist": t(cat(dist).copy()),
+        "q": t(cat(q).copy()),
+        "spans": spans,
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# Model
+# ----------------------------------------------------------------------------------------------
+
+
+def forward(net, b, torch):
+    """The network's step for a batch of teams with the recorded hidden state and comm mask:
+    the self pass (encoder, GRU), the two CommLayers per team, the dueling head.
+    Returns (advantage [S,5], value [S], q [S,5])."""
+    lat = torch.cat([net.obs_encoder(b["obs"]), b["last_act"]], dim=1)
+    h_pre = net.recurrent(lat, b["hidden"])
+    parts = []
+    for start, n, edges in b["spans"]:
+        h = h_pre[start:start + n]
+        if len(edges):
+            p = b["pos"][start:start + n]
+            rel = p[None, :, :] - p[:, None, :]
+            mask = torch.zeros((n, n), dtype=torch.bool)
+            mask[torch.from_numpy(edges[:, 0]), torch.from_numpy(edges[:, 1])] = True
+            h = net.comm(h, rel, mask)
+        parts.append(h)
+    h = torch.cat(parts, dim=0)
+    adv = net.adv(h)
+    v = net.state(h)[:, 0]
+    q = v[:, None] + adv - adv.mean(dim=1, keepdim=True)
+    return adv, v, q
+
+
+def prior_targets(obs, torch):
+    """Soft prior over actions from the observation's centre cell: distance-reducing moves 1.0,
+    stay 0.5, other moves to free cells 0.2, moves into a visible obstacle 0 (normalised)."""
+    c = 4
+    better = obs[:, 2:6, c, c]  # up, down, left, right: neighbour strictly closer to the goal
+    blocked = torch.stack([obs[:, 1, c - 1, c], obs[:, 1, c + 1, c], obs[:, 1, c, c - 1], obs[:, 1, c, c + 1]], 1)
+    w = torch.where(better > 0, torch.full_like(better, 1.0), torch.full_like(better, 0.2))
+    w = torch.where(blocked > 0, torch.zeros_like(w), w)
+    w = torch.cat([w, torch.full_like(w[:, :1], 0.5)], dim=1)
+    return w / w.sum(dim=1, keepdim=True)
+
+
+def losses(net, b, torch, value_weight: float):
+    F = torch.nn.functional
+    adv, v, _ = forward(net, b, torch)
+    lab = b["label"]
+    ok = lab != 255
+    safe = torch.where(ok, lab, torch.zeros_like(lab))
+    target = 0.9 * F.one_hot(safe, 5).float() + 0.1 * prior_targets(b["obs"], torch)
+    # Agents waiting on their goal count fully: one that steps off it costs the whole team a step.
+    w = ok.float()
+    ce = -(target * F.log_softmax(adv, dim=1)).sum(dim=1)
+    ce = (ce * w).sum() / w.sum().clamp(min=1.0)
+    vt = b["ctg"] / CTG_SCALE
+    vl = (F.smooth_l1_loss(v, vt, reduction="none") * ok.float()).sum() / ok.float().sum().clamp(min=1.0)
+    acc = ((adv.argmax(1) == lab) & ok).float().sum() / ok.float().sum().clamp(min=1.0)
+    return ce + value_weight * vl, {"ce": ce.item(), "value": vl.item(), "acc": acc.item()}
+
+
+# ----------------------------------------------------------------------------------------------
+# Export and the engine
+# ----------------------------------------------------------------------------------------------
+
+
+def state_dict_np(net, priority_sign: float = 1.0, priority_scale: float = 1.0):
+    """The weights in the official layout; the state head scaled by sign x scale (see module doc)."""
+    sd = {k: v.detach().cpu().numpy().astype(np.float32, copy=True) for k, v in net.state_dict().items()}
+    sd["state.weight"] = sd["state.weight"] * np.float32(priority_sign * priority_scale)
+    sd["state.bias"] = sd["state.bias"] * np.float32(priority_sign * priority_scale)
+    return sd
+
+
+def write_onnx(net, path: str, meta: dict, priority_sign=1.0, priority_scale=1.0):
+    """Fast export for rollouts (the final model goes through export.py and its verification)."""
+    import onnx_graph
+    model = onnx_graph.build_model(state_dict_np(net, priority_sign, priority_scale), net.d, meta)
+    tmp = path + ".tmp"
+    with open(tmp, "wb") as f:
+        f.write(model.SerializeToString())
+    os.replace(tmp, path)
+
+
+ENGINE = None
+
+
+def engine(work: str | None = None) -> str:
+    """The engine binary: built once (release, the README's build) and copied into the working
+    folder, so that rebuilding the repository mid-run cannot change a later round."""
+    global ENGINE
+    if ENGINE is None:
+        subprocess.run(["cargo", "build", "--release", "--bin", "eph-solve"],
+                       cwd=REPO, check=True)
+        exe = os.path.join(REPO, "target", "release", "eph-solve")
+        if work is not None:
+            frozen = os.path.join(work, "eph-solve")
+            shutil.copy2(exe, frozen)
+            exe = frozen
+        ENGINE = exe
+    return ENGINE
+
+
+def run_collect(model, out, seed, first, episodes, expert_share, max_agents, max_nodes, threads):
+    if os.path.exists(out):
+        shutil.rmtree(out)
+    cmd = [engine(), "collect", "--model", model, "--out", out, "--seed", str(seed), "--first", str(first),
+           "--episodes", str(episodes), "--expert-share", str(expert_share), "--max-agents", str(max_agents),
+           "--max-nodes", str(max_nodes), "--threads", str(threads)]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"error: {' '.join(cmd)} failed ({r.returncode}):\n{r.stderr}")
+    return json.loads(r.stdout)
+
+
+def check_forward(net, rnd: Round, torch, teams: int = 64) -> float:
+    """Max |q - recorded q| on the first teams of a round produced by this very network."""
+    with torch.no_grad():
+        b = gather([rnd], [(0, t) for t in range(min(teams, rnd.teams.shape[0]))], torch)
+        _, _, q = forward(net, b, torch)
+        return float((q - b["q"]).abs().max())
+
+
+# ----------------------------------------------------------------------------------------------
+# Conflict priority: chosen on held-out generated instances
+# ----------------------------------------------------------------------------------------------
+
+# (sign, scale) of the state value inside the exported Q. +1: an agent with more steps to go wins a
+# conflict (PIBT's rule); -1: the one closer to its goal wins (what an RL-trained Q tends to do);
+# 0: the advantage alone decides.
+PRIORITY_GRID = ((1.0, 1.0), (1.0, 3.0), (-1.0, 1.0), (-1.0, 3.0), (0.0, 1.0))
+VALIDATION = (
+    ("random", ["random", "--size", "40", "--density", "0.3"]),
+    ("warehouse", ["warehouse"]),
+    ("rooms", ["rooms", "--height", "48", "--width", "48", "--room", "8", "--clutter", "0.05"]),
+)
+
+
+def validation_set(work: str, agents: int, count: int) -> str:
+    """Generated instances (seeds 10_000+, far from the training episodes' seeds; never an
+    evaluation map)."""
+    root = os.path.join(work, "validation")
+    if os.path.isdir(root):
+        return root
+    tmp = root + ".tmp"
+    shutil.rmtree(tmp, ignore_errors=True)
+    for name, gen in VALIDATION:
+        for k in range(count):
+            cmd = [engine(), "gen", *gen, "--agents", str(agents), "--seed", str(10_000 + k),
+                   "--out", tmp, "--name", f"{name}-{k}"]
+            subprocess.run(cmd, check=True, capture_output=True)
+    os.replace(tmp, root)
+    return root
+
+
+def bench(model: str, glob: str, agents: int, threads: int, out: str) -> dict:
+    # Generated maps have no reference step cap: use the paper's 256.
+    cmd = [engine(), "bench", "--scen-glob", glob, "--agents", str(agents), "--model", model,
+           "--threads", str(threads), "--max-steps", "256", "--out", out]
+    r = subprocess.run(cmd, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"error: {' '.join(cmd)} failed ({r.returncode}):\n{r.stderr}")
+    with open(out) as f:
+        return json.load(f)["settings"][0]
+
+
+def select_priority(net, work: str, args, log):
+    """Scores every PRIORITY_GRID entry with the full ensemble on the validation instances:
+    highest success rate, then lowest mean episode length."""
+    val = validation_set(work, args.val_agents, args.val_count)
+    best = None
+    results = []
+    for sign, scale in PRIORITY_GRID:
+        model = os.path.join(work, f"priority{sign:+.0f}x{scale:g}.onnx")
+        write_onnx(net, model, {"eph.contract_version": "1"}, sign, scale)
+        row = {"sign": sign, "scale": scale}
+        for name, _ in VALIDATION:
+            st = bench(model, os.path.join(val, f"{name}-*.scen"), args.val_agents, args.threads,
+                       os.path.join(work, f"val-{name}-{sign:+.0f}x{scale:g}.json"))
+            row[name] = {"success_rate": st["success_rate"], "mean_episode_length": st["mean_episode_length"],
+                         "el_over_lb": st["mean_el_over_lower_bound"]}
+        row["success_rate"] = sum(row[n]["success_rate"] for n, _ in VALIDATION) / len(VALIDATION)
+        row["el_over_lb"] = sum(row[n]["el_over_lb"] for n, _ in VALIDATION) / len(VALIDATION)
+        log(f"  priority sign {sign:+.0f} scale {scale:g}: success {row['success_rate']:.3f}, "
+            f"EL/LB {row['el_over_lb']:.3f} " +
+            " ".join(f"{n} {row[n]['success_rate']:.2f}/{row[n]['el_over_lb']:.3f}" for n, _ in VALIDATION))
+        results.append(row)
+        key = (-row["success_rate"], row["el_over_lb"])
+        if best is None or key < best[0]:
+            best = (key, sign, scale)
+    return best[1], best[2], results
+
+
+# ----------------------------------------------------------------------------------------------
+# Training loop
+# ----------------------------------------------------------------------------------------------
+
+
+def train_round(net, opt, rounds, rng, torch, args, steps: int, lr_at, step0: int, log):
+    net.train()
+    done = 0
+    t0 = time.time()
+    stats = {"ce": 0.0, "value": 0.0, "acc": 0.0}
+    seen = 0
+    while done < steps:
+        for batch in team_batches(rounds, rng, args.batch_agents):
+            for g in opt.param_groups:
+                g["lr"] = lr_at(step0 + done)
+            b = gather(rounds, batch, torch)
+            loss, st = losses(net, b, torch, args.value_weight)
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
+            opt.step()
+            for k in stats:
+                stats[k] += st[k]
+            seen += 1
+            done += 1
+            if done % 50 == 0 or done == steps:
+                log(f"    step {step0 + done}: ce {stats['ce'] / seen:.4f} value {stats['value'] / seen:.4f} "
+                    f"acc {stats['acc'] / seen:.3f} lr {lr_at(step0 + done):.2e} "
+                    f"({(time.time() - t0) / done:.2f} s/step)")
+                stats = {k: 0.0 for k in stats}
+                seen = 0
+            if done >= steps:
+                break
+    net.eval()
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[1], formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--work", required=True, help="working folder (data, checkpoints, logs)")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--rounds", type=int, default=5, help="DAgger rounds after the behaviour-cloning round")
+    ap.add_argument("--episodes0", type=int, default=1000, help="expert episodes of round 0")
+    ap.add_argument("--episodes", type=int, default=250, help="episodes per DAgger round")
+    ap.add_argument("--expert-share", type=float, default=0.2, help="expert-driven share of DAgger episodes")
+    ap.add_argument("--steps0", type=int, default=2000, help="optimizer steps after round 0")
+    ap.add_argument("--steps", type=int, default=600, help="optimizer steps after each DAgger round")
+    ap.add_argument("--batch-agents", type=int, default=512)
+    ap.add_argument("--lr", type=float, default=1e-3)
+    ap.add_argument("--value-weight", type=float, default=0.5)
+    ap.add_argument("--max-agents", type=int, default=64)
+    ap.add_argument("--max-nodes", type=int, default=20000)
+    ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--val-agents", type=int, default=48, help="agents per validation instance")
+    ap.add_argument("--val-count", type=int, default=6, help="validation instances per map family")
+    ap.add_argument("--out", default=os.path.join(REPO, "models", "eph.onnx"))
+    ap.add_argument("--finish", metavar="CKPT", help="skip training: take this trained state_dict through the "
+                                                   "priority choice and the export (resumes a run)")
+    args = ap.parse_args(argv)
+
+    import torch
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(args.seed)
+    rng = np.random.default_rng(args.seed)
+    import eph_arch
+
+    os.makedirs(args.work, exist_ok=True)
+    logf = open(os.path.join(args.work, "train.log"), "a")
+
+    def log(msg):
+        line = f"[{time.strftime('%H:%M:%S')}] {msg}"
+        print(line, flush=True)
+        logf.write(line + "\n")
+        logf.flush()
+
+    started = time.time()
+    engine(args.work)
+    net = eph_arch.EPHNet(eph_arch.Dims())
+    net.eval()
+    opt = torch.optim.Adam(net.parameters(), lr=args.lr)
+    total_steps = args.steps0 + args.rounds * args.steps
+    warm = 100
+
+    def lr_at(s):
+        if s < warm:
+            return args.lr * (s + 1) / warm
+        return args.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, (s - warm) / max(1, total_steps - warm))))
+
+    meta = {"eph.exporter": "models/train.py (intermediate)", "eph.contract_version": "1"}
+    history = []
+    if args.finish:
+        net.load_state_dict(torch.load(args.finish, map_location="cpu", weights_only=True))
+        prev = os.path.join(args.work, "history.json")
+        if os.path.exists(prev):
+            history = json.load(open(prev)).get("rounds", [])
+        return finish(net, args, history, started, log, torch)
+    rounds = []
+    first = 0
+    step = 0
+    for r in range(args.rounds + 1):
+        model = os.path.join(args.work, f"round{r}-in.onnx")
+        write_onnx(net, model, meta)
+        episodes = args.episodes0 if r == 0 else args.episodes
+        share = 1.0 if r == 0 else args.expert_share
+        t0 = time.time()
+        info = run_collect(model, os.path.join(args.work, f"data{r}"), args.seed, first, episodes, share,
+                           args.max_agents, args.max_nodes, args.threads)
+        first += episodes
+        rnd = Round(os.path.join(args.work, f"data{r}"))
+        dev = check_forward(net, rnd, torch)
+        eps = [json.loads(l) for l in open(os.path.join(rnd.path, "episodes.jsonl"))]
+        pol = [e for e in eps if e["driver"] == "policy"]
+        solved = sum(e["solved"] for e in pol)
+        log(f"round {r}: {episodes} episodes, {info['samples']} samples ({info['labelled']} labelled), "
+            f"{time.time() - t0:.0f} s; policy episodes solved {solved}/{len(pol)}; "
+            f"forward check max|dq| {dev:.2e}")
+        if dev > 1e-3:
+            raise SystemExit(f"error: the training forward pass disagrees with the engine (max |dq| {dev})")
+        history.append({"round": r, "episodes": episodes, "samples": info["samples"], "policy_solved": solved,
+                        "policy_episodes": len(pol), "collect_seconds": info["seconds"]})
+        rounds.append(rnd)
+        steps = args.steps0 if r == 0 else args.steps
+        t0 = time.time()
+        train_round(net, opt, rounds, rng, torch, args, steps, lr_at, step, log)
+        step += steps
+        log(f"round {r}: trained {steps} steps in {time.time() - t0:.0f} s")
+        torch.save(net.state_dict(), os.path.join(args.work, f"round{r}.pth"))
+    torch.save(net.state_dict(), os.path.join(args.work, "trained.pth"))
+    return finish(net, args, history, started, log, torch)
+
+
+def finish(net, args, history, started, log, torch) -> int:
+    log("choosing the conflict priority on validation instances")
+    sign, scale, table = select_priority(net, args.work, args, log)
+    log(f"chosen: sign {sign:+.0f} scale {scale:g}")
+    ckpt = os.path.join(args.work, "final.pth")
+    torch.save({k: torch.from_numpy(v) for k, v in state_dict_np(net, sign, scale).items()}, ckpt)
+    with open(os.path.join(args.work, "history.json"), "w") as f:
+        json.dump({"args": vars(args), "rounds": history, "priority": {"sign": sign, "scale": scale,
+                   "validation": table}, "seconds": time.time() - started}, f, indent=1)
+    r = subprocess.run([sys.executable, os.path.join(REPO, "models", "export.py"), "--checkpoint", ckpt,
+                        "--out", args.out])
+    if r.returncode != 0:
+        raise SystemExit("error: export.py refused the trained checkpoint (see above)")
+    log(f"done in {time.time() - started:.0f} s; checkpoint {ckpt}, model {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,112 @@
+//! `eph-solve collect`: imitation-learning data for `models/train.py` (see `eph::imitation`).
+
+use std::path::PathBuf;
+use std::sync::Arc;
+
+use clap::Args;
+use eph::imitation::dataset::Writer;
+use eph::imitation::{collect, CollectOptions};
+use eph::{Error, Result};
+
+#[derive(Args, Debug)]
+pub struct CollectArgs {
+    /// The current model (its weights run on the native engine).
+    #[arg(long, value_name = "FILE.onnx")]
+    pub model: PathBuf,
+    /// Output folder (created; files in it are replaced).
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// Seed of the episode distribution.
+    #[arg(long, value_name = "S", default_value_t = 0)]
+    pub seed: u64,
+    /// First episode index (rounds use disjoint ranges so no instance repeats).
+    #[arg(long, value_name = "I", default_value_t = 0)]
+    pub first: u64,
+    /// Number of episodes.
+    #[arg(long, value_name = "E")]
+    pub episodes: u64,
+    /// Largest team size drawn.
+    #[arg(long, value_name = "N", default_value_t = 64)]
+    pub max_agents: usize,
+    /// Fraction of episodes driven by the expert's plan instead of the model.
+    #[arg(long, value_name = "F", default_value_t = 1.0)]
+    pub expert_share: f64,
+    /// LaCAM node limit per search (states whose search gives up are left unlabelled).
+    #[arg(long, value_name = "K", default_value_t = 20_000)]
+    pub max_nodes: usize,
+    /// Worker threads [default: all cores].
+    #[arg(long, value_name = "T")]
+    pub threads: Option<usize>,
+}
+
+pub fn run(args: &CollectArgs) -> Result<()> {
+    if !(0.0..=1.0).contains(&args.expert_share) {
+        return Err(Error::usage(
+            format!("--expert-share {} is not in [0, 1]", args.expert_share),
+            "pass a fraction such as 0.2",
+        ));
+    }
+    if args.max_agents < 1 {
+        return Err(Error::usage(
+            "--max-agents must be at least 1",
+            "pass e.g. --max-agents 64",
+        ));
+    }
+    let bytes = std::fs::read(&args.model).map_err(|e| Error::io(&args.model, e))?;
+    let net = Arc::new(eph::network::native::load(&args.model, &bytes)?);
+    let options = CollectOptions {
+        seed: args.seed,
+        first: args.first,
+        episodes: args.episodes,
+        max_agents: args.max_agents,
+        expert_share: args.expert_share,
+        max_nodes: args.max_nodes,
+    };
+    let mut writer = Writer::create(&args.out)?;
+    let started = std::time::Instant::now();
+    let mut lines = String::new();
+    let mut work = || -> Result<_> {
+        collect(&net, &options, &mut writer, |s| {
+            lines.push_str(&serde_json::to_string(s).expect("summary serialises"));
+            lines.push('\n');
+        })
+    };
+    let summaries = match args.threads {
+        Some(t) => rayon::ThreadPoolBuilder::new()
+            .num_threads(t.max(1))
+            .build()
+            .map_err(|e| {
+                Error::usage(
+                    format!("cannot start {t} threads: {e}"),
+                    "use fewer --threads",
+                )
+            })?
+            .install(work)?,
+        None => work()?,
+    };
+    let path = args.out.join("episodes.jsonl");
+    std::fs::write(&path, &lines).map_err(|e| Error::write(&path, e))?;
+    let solved = summaries.iter().filter(|s| s.solved).count();
+    let meta = serde_json::json!({
+        "format": 1,
+        "model": args.model.display().to_string(),
+        "seed": args.seed,
+        "first": args.first,
+        "episodes": args.episodes,
+        "max_agents": args.max_agents,
+        "expert_share": args.expert_share,
+        "max_nodes": args.max_nodes,
+        "hidden": net.hidden_size(),
+        "samples": writer.samples,
+        "labelled": writer.labelled,
+        "teams": writer.teams,
+        "edges": writer.edges,
+        "solved_episodes": solved,
+        "seconds": started.elapsed().as_secs_f64(),
+    });
+    let path = args.out.join("meta.json");
+    std::fs::write(&path, serde_json::to_string_pretty(&meta).expect("json"))
+        .map_err(|e| Error::write(&path, e))?;
+    writer.finish()?;
+    super::print_json(&meta)
+}

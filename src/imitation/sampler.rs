@@ -1,0 +1,90 @@
+//! The training distribution: which maps and teams imitation episodes are drawn from.
+//!
+//! Three map families, none of them an evaluation map: the paper's random maps (side 10–40,
+//! density triangular(0, 0.33, 0.5)), warehouses of our own parametrisation (up to about
+//! 62 × 118), and rooms-and-doors layouts up to 64 × 64 (the structure of game maps such as
+//! den312d, without using den312d). Large maps matter: they make the long episodes (150+ steps)
+//! in which the recurrent state must stay well-behaved. Team sizes are
+//! drawn on a log scale from 4 to `max_agents`, capped by the map's free space.
+
+use crate::error::Result;
+use crate::instance::generate::{
+    random_instance, rooms_instance, warehouse_instance, Generated, RandomParams, Rng, RoomsParams,
+    WarehouseParams,
+};
+use crate::instance::Instance;
+
+/// The map family of an episode.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Family {
+    Random,
+    Warehouse,
+    Rooms,
+}
+
+/// Draws episode `index` of a run seeded with `seed` (independent of every other episode).
+pub fn episode(seed: u64, index: u64, max_agents: usize) -> Result<(Family, Instance)> {
+    let mut rng = Rng::new(seed ^ index.wrapping_mul(0x9e37_79b9_7f4a_7c15));
+    let family = match rng.below(10) {
+        0..=3 => Family::Random,
+        4..=6 => Family::Warehouse,
+        _ => Family::Rooms,
+    };
+    let sub = rng.next_u64();
+    // Team size: 2^(2 + u·(log2(max) − 2)), u uniform.
+    let span = (max_agents.max(4) as f64).log2() - 2.0;
+    let want = (2f64.powf(2.0 + rng.unit_f64() * span)).round() as usize;
+    let place = |free: usize| want.clamp(1, (free / 4).max(1));
+    let g: Generated = match family {
+        Family::Random => {
+            let size = 10 + rng.below(31) as usize;
+            // Probe the map first, then draw the team for its free space from the same seed.
+            let (probe, _) = random_instance(&RandomParams {
+                size,
+                density: None,
+                agents: 1,
+                seed: sub,
+            })?;
+            let n = place(probe.grid.free_cells());
+            random_instance(&RandomParams {
+                size,
+                density: None,
+                agents: n,
+                seed: sub,
+            })?
+            .0
+        }
+        Family::Warehouse => {
+            // Up to about 62 x 118 with wide docking areas: long trips along one-cell aisles.
+            let mut p = WarehouseParams {
+                shelf_rows: 2 + rng.below(9) as usize,
+                shelf_cols: 2 + rng.below(7) as usize,
+                shelf_height: 1 + rng.below(2) as usize,
+                shelf_width: 2 + rng.below(9) as usize,
+                aisle: 1 + rng.below(2) as usize,
+                border: 1 + rng.below(12) as usize,
+                agents: 1,
+                seed: sub,
+            };
+            let probe = warehouse_instance(&p)?;
+            p.agents = place(probe.grid.free_cells());
+            warehouse_instance(&p)?
+        }
+        Family::Rooms => {
+            let mut p = RoomsParams {
+                height: 16 + rng.below(49) as usize,
+                width: 16 + rng.below(49) as usize,
+                room: 5 + rng.below(7) as usize,
+                clutter: 0.15 * rng.unit_f64(),
+                agents: 1,
+                seed: sub,
+            };
+            let probe = rooms_instance(&p)?;
+            p.agents = place(probe.grid.free_cells());
+            rooms_instance(&p)?
+        }
+    };
+    let name = format!("train-{index}");
+    Ok((family, g.instance(name)?))
+}
