@@ -70,13 +70,15 @@ def row(kind, n, name, st):
 
 
 def markdown(rows) -> str:
-    """The model card's table."""
+    """The model card's table. EL/LB is mean EL over mean lower bound for ours and the paper's alike
+    (the paper's EL against the lower bound of the instances we ran)."""
     out = ["| setting | inst | SR | EL | LB | EL/LB | paper EL | paper SR | paper EL/LB | median s |",
            "|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for r in rows:
         p = r["paper_el"]
         out.append(f"| {r['setting']} | {r['instances']} | {100 * r['success_rate']:.0f}% | "
-                   f"{r['mean_episode_length']:.2f} | {r['mean_makespan_lower_bound']:.2f} | {r['el_over_lb']:.3f} | "
+                   f"{r['mean_episode_length']:.2f} | {r['mean_makespan_lower_bound']:.2f} | "
+                   f"{r['mean_episode_length'] / r['mean_makespan_lower_bound']:.3f} | "
                    + (f"{p:.2f} | 100% | {p / r['mean_makespan_lower_bound']:.3f} | " if p else "– | – | – | ")
                    + f"{r['median_seconds']:.2f} |")
     return "\n".join(out)

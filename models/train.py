@@ -369,7 +369,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=os.path.join(REPO, "models", "eph.onnx"))
     ap.add_argument("--finish", metavar="CKPT", help="skip training: take this trained state_dict through the "
                                                    "priority choice and the export (resumes a run)")
+    ap.add_argument("--priority", metavar="SIGN,SCALE", help="use this conflict priority instead of choosing "
+                                                           "one on validation instances (e.g. 1,1)")
     args = ap.parse_args(argv)
+    if args.priority:
+        try:
+            sign, scale = (float(x) for x in args.priority.split(","))
+        except ValueError:
+            ap.error(f"--priority {args.priority!r}: give SIGN,SCALE such as 1,1")
 
     import torch
 
@@ -444,9 +451,14 @@ def main(argv=None) -> int:
 
 
 def finish(net, args, history, started, log, torch) -> int:
-    log("choosing the conflict priority on validation instances")
-    sign, scale, table = select_priority(net, args.work, args, log)
-    log(f"chosen: sign {sign:+.0f} scale {scale:g}")
+    if args.priority:
+        sign, scale = (float(x) for x in args.priority.split(","))
+        table = []
+        log(f"priority given: sign {sign:+.0f} scale {scale:g}")
+    else:
+        log("choosing the conflict priority on validation instances")
+        sign, scale, table = select_priority(net, args.work, args, log)
+        log(f"chosen: sign {sign:+.0f} scale {scale:g}")
     ckpt = os.path.join(args.work, "final.pth")
     torch.save({k: torch.from_numpy(v) for k, v in state_dict_np(net, sign, scale).items()}, ckpt)
     with open(os.path.join(args.work, "history.json"), "w") as f:
