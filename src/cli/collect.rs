@@ -65,25 +65,13 @@ pub fn run(args: &CollectArgs) -> Result<()> {
     let mut writer = Writer::create(&args.out)?;
     let started = std::time::Instant::now();
     let mut lines = String::new();
-    let mut work = || -> Result<_> {
+    let work = || -> Result<_> {
         collect(&net, &options, &mut writer, |s| {
             lines.push_str(&serde_json::to_string(s).expect("summary serialises"));
             lines.push('\n');
         })
     };
-    let summaries = match args.threads {
-        Some(t) => rayon::ThreadPoolBuilder::new()
-            .num_threads(t.max(1))
-            .build()
-            .map_err(|e| {
-                Error::usage(
-                    format!("cannot start {t} threads: {e}"),
-                    "use fewer --threads",
-                )
-            })?
-            .install(work)?,
-        None => work()?,
-    };
+    let summaries = eph::ensemble::with_threads(args.threads, work)?;
     let path = args.out.join("episodes.jsonl");
     std::fs::write(&path, &lines).map_err(|e| Error::write(&path, e))?;
     let solved = summaries.iter().filter(|s| s.solved).count();

@@ -124,7 +124,17 @@ pub fn run_all_profiled(
             Backend::Ort => independent(instance, fields, sessions, members, options),
         }
     };
-    let mut out = match options.threads {
+    let mut out = with_threads(options.threads, work)?;
+    out.1.wall = started.elapsed().as_secs_f64();
+    Ok(out)
+}
+
+/// Runs `work` on a pool of `threads` workers (None = rayon's global pool, all cores).
+pub fn with_threads<T: Send>(
+    threads: Option<usize>,
+    work: impl FnOnce() -> Result<T> + Send,
+) -> Result<T> {
+    match threads {
         None => work(),
         Some(t) => rayon::ThreadPoolBuilder::new()
             .num_threads(t.max(1))
@@ -136,9 +146,7 @@ pub fn run_all_profiled(
                 )
             })?
             .install(work),
-    }?;
-    out.1.wall = started.elapsed().as_secs_f64();
-    Ok(out)
+    }
 }
 
 fn lockstep(

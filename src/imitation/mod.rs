@@ -110,7 +110,29 @@ struct Recorder<'a> {
 }
 
 impl Recorder<'_> {
-    /// Records the inputs of the step about to run.
+    /// Records the inputs of one network step, then runs it on `eval` (updating `hidden`, `out`).
+    #[allow(clippy::too_many_arguments)]
+    fn network_step(
+        &mut self,
+        eval: &mut Evaluator,
+        grid: &crate::grid::Grid,
+        pos: &[Pos],
+        occupancy: &Occupancy,
+        last_act: &[Option<Action>],
+        hidden: &mut Vec<f32>,
+        out: &mut NetOutput,
+    ) -> Result<()> {
+        self.inputs(pos, occupancy, last_act, hidden, eval.net().hidden_size());
+        let mut slots = [Slot {
+            pos,
+            occupancy,
+            last_act,
+            hidden,
+            out,
+        }];
+        eval.step(grid, self.fields, &mut slots)
+    }
+
     fn inputs(
         &mut self,
         pos: &[Pos],
@@ -182,7 +204,6 @@ fn run_episode(
     };
     let mut labeller = Labeller::new(options.max_nodes, options.seed ^ index);
     let mut eval = Evaluator::new(net.clone());
-    let hd = net.hidden_size();
     let mut data = EpisodeData::default();
     let mut rec = Recorder {
         data: &mut data,
@@ -191,15 +212,8 @@ fn run_episode(
     };
     let (steps, solved, member) = match driver {
         Driver::Expert => {
-            let (steps, solved) = expert_episode(
-                &instance,
-                &fields,
-                cap,
-                &mut eval,
-                &mut labeller,
-                &mut rec,
-                hd,
-            )?;
+            let (steps, solved) =
+                expert_episode(&instance, &fields, cap, &mut eval, &mut labeller, &mut rec)?;
             (steps, solved, None)
         }
         Driver::Policy => {
@@ -213,7 +227,6 @@ fn run_episode(
                 &mut eval,
                 &mut labeller,
                 &mut rec,
-                hd,
             )?;
             (steps, solved, Some(config.reference_tuple()))
         }
@@ -245,7 +258,6 @@ fn expert_episode(
     eval: &mut Evaluator,
     labeller: &mut Labeller,
     rec: &mut Recorder<'_>,
-    hd: usize,
 ) -> Result<(usize, bool)> {
     let grid = &*instance.grid;
     let mut pos = instance.starts.clone();
@@ -256,15 +268,15 @@ fn expert_episode(
     let mut steps = 0;
     while steps < cap && pos != instance.goals {
         occupancy.set(grid, &pos);
-        rec.inputs(&pos, &occupancy, &last_act, &hidden, hd);
-        let mut slots = [Slot {
-            pos: &pos,
-            occupancy: &occupancy,
-            last_act: &last_act,
-            hidden: &mut hidden,
-            out: &mut out,
-        }];
-        eval.step(grid, fields, &mut slots)?;
+        rec.network_step(
+            eval,
+            grid,
+            &pos,
+            &occupancy,
+            &last_act,
+            &mut hidden,
+            &mut out,
+        )?;
         let Some(label) = labeller.label(grid, fields, &pos, &instance.goals) else {
             rec.outputs(&out, None);
             break;
@@ -280,7 +292,6 @@ fn expert_episode(
 }
 
 /// Runs one ensemble member's decision loop with the current model, labelling every state.
-#[allow(clippy::too_many_arguments)]
 fn policy_episode(
     instance: &Instance,
     fields: &GoalFields,
@@ -289,25 +300,15 @@ fn policy_episode(
     eval: &mut Evaluator,
     labeller: &mut Labeller,
     rec: &mut Recorder<'_>,
-    hd: usize,
 ) -> Result<(usize, bool)> {
     let grid = &*instance.grid;
     let mut state = MemberState::new(instance, fields, config, cap);
     while state.live() {
-        let pos = state.positions().to_vec();
         {
             let (pos, occupancy, last_act, hidden, out) = state.batch_parts();
-            rec.inputs(pos, occupancy, last_act, hidden, hd);
-            let mut slots = [Slot {
-                pos,
-                occupancy,
-                last_act,
-                hidden,
-                out,
-            }];
-            eval.step(grid, fields, &mut slots)?;
+            rec.network_step(eval, grid, pos, occupancy, last_act, hidden, out)?;
         }
-        let label = labeller.label(grid, fields, &pos, &instance.goals);
+        let label = labeller.label(grid, fields, state.positions(), &instance.goals);
         let out = state.batch_parts().4;
         rec.outputs(out, label.as_ref().map(|l| (l.actions, l.cost_to_go)));
         state.advance(&mut NoObserver);
