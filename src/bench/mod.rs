@@ -36,6 +36,9 @@ pub struct InstanceResult {
     pub passes: Option<u64>,
     /// Agent evaluations the native engine needed / agents over all member steps.
     pub shared_agent_fraction: Option<f64>,
+    /// The native engine's counters and time split (native engine only).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub network_profile: Option<crate::network::native::NetStats>,
 }
 
 /// A setting's summary (the JSON `settings` entries).
@@ -105,6 +108,7 @@ pub fn run_instance(
         passes: (net.passes_unshared > 0).then_some(net.passes_unshared),
         shared_agent_fraction: (net.agents > 0)
             .then(|| net.agent_evaluations as f64 / net.agents as f64),
+        network_profile: (net.member_steps > 0).then(|| net.clone()),
     })
 }
 

@@ -247,13 +247,32 @@ struct Shard {
     c: Vec<f32>,
 }
 
+/// One item's self-pass rows (see `Shard::schedule`).
+struct Memo {
+    agent: u32,
+    r0: i32,
+    c0: i32,
+    /// The self pass's view mask.
+    mask: u128,
+    l3: [u32; 9],
+    l2: [u32; 25],
+}
+
+const NONE: u32 = u32::MAX;
+
+/// Whether the `size`-square patch at view offset (r, c) contains the erased agent.
 #[inline]
-fn sub(mask: u128, s: usize, kh: usize, kw: usize) -> u128 {
-    let t = s - 2;
+fn holds(erased: Option<(usize, usize)>, size: usize, r: usize, c: usize) -> bool {
+    erased.is_some_and(|(jr, jc)| jr >= r && jr < r + size && jc >= c && jc < c + size)
+}
+
+/// The `t × t` window at (r, c) of a 9×9 view mask, row-major.
+#[inline]
+fn window(mask: u128, r: usize, c: usize, t: usize) -> u128 {
     let mut out = 0u128;
-    for r in 0..t {
-        let bits = (mask >> ((kh + r) * s + kw)) & ((1u128 << t) - 1);
-        out |= bits << (r * t);
+    for i in 0..t {
+        let bits = (mask >> ((r + i) * FOV + c)) & ((1u128 << t) - 1);
+        out |= bits << (i * t);
     }
     out
 }
@@ -618,24 +637,43 @@ impl Evaluator {
 
 impl Shard {
     /// Looks up every pass of this shard's items, scheduling the missing encoder work.
+    ///
+    /// A leave-one-out pass differs from the self pass only in the patches that contain the
+    /// erased agent, so the others are taken from the self pass (looked up once, when first
+    /// needed) instead of being looked up again: same rows, fewer hash lookups.
     fn schedule(&mut self, items: &[Item], pass_cell: &[u8]) {
         for k in 0..self.items.len() {
             let x = &items[self.items[k] as usize];
             let (agent, mask) = (x.agent, x.mask);
             let (r0, c0) = (x.pos.row - FOV_RADIUS, x.pos.col - FOV_RADIUS);
+            let mut memo = Memo {
+                agent,
+                r0,
+                c0,
+                mask,
+                l3: [NONE; 9],
+                l2: [NONE; 25],
+            };
             for &cell in &pass_cell[x.first_pass..x.first_pass + x.passes] {
-                let pm = if cell == SELF {
-                    mask
+                let (pm, erased) = if cell == SELF {
+                    (mask, None)
                 } else {
-                    mask & !(1u128 << cell)
+                    let (jr, jc) = (cell as usize / FOV, cell as usize % FOV);
+                    (mask & !(1u128 << cell), Some((jr, jc)))
                 };
                 let (f, new) = self.levels[3].get(Key::new(agent, loc(r0, c0), pm));
                 if new {
                     let mut kids = [0u32; 9];
                     for p in 0..3 {
                         for q in 0..3 {
-                            kids[p * 3 + q] =
-                                self.need(2, agent, r0 + p as i32, c0 + q as i32, sub(pm, 9, p, q));
+                            kids[p * 3 + q] = if holds(erased, 7, p, q) {
+                                self.level3(&mut memo, p, q, pm, erased)
+                            } else {
+                                if memo.l3[p * 3 + q] == NONE {
+                                    memo.l3[p * 3 + q] = self.level3(&mut memo, p, q, mask, None);
+                                }
+                                memo.l3[p * 3 + q]
+                            };
                         }
                     }
                     self.todo[3].push((f, kids));
@@ -645,28 +683,48 @@ impl Shard {
         }
     }
 
-    /// Level-3 patch of (agent, corner) with `mask` (7×7), scheduling what is missing.
-    fn need(&mut self, level: usize, agent: u32, r: i32, c: i32, mask: u128) -> u32 {
-        let (idx, new) = self.levels[level].get(Key::new(agent, loc(r, c), mask));
+    /// The level-3 patch at view offset (p, q) under the view mask `vm` (the self mask or a
+    /// leave-one-out mask that erased `erased`), with its level-2 kids shared the same way.
+    fn level3(
+        &mut self,
+        memo: &mut Memo,
+        p: usize,
+        q: usize,
+        vm: u128,
+        erased: Option<(usize, usize)>,
+    ) -> u32 {
+        let (agent, r0, c0) = (memo.agent, memo.r0, memo.c0);
+        let at = |a: usize, b: usize| (r0 + a as i32, c0 + b as i32);
+        let (r, c) = at(p, q);
+        let (idx, new) = self.levels[2].get(Key::new(agent, loc(r, c), window(vm, p, q, 7)));
         if new {
-            if level == 1 {
-                self.l1_todo.push((idx, agent, r, c, mask as u32));
-            } else {
-                let s = 2 * level + 3;
-                let mut kids = [0u32; 9];
-                for kh in 0..3 {
-                    for kw in 0..3 {
-                        kids[kh * 3 + kw] = self.need(
-                            level - 1,
-                            agent,
-                            r + kh as i32,
-                            c + kw as i32,
-                            sub(mask, s, kh, kw),
-                        );
-                    }
+            let mut kids = [0u32; 9];
+            for kh in 0..3 {
+                for kw in 0..3 {
+                    let (a, b) = (p + kh, q + kw);
+                    let (rr, cc) = at(a, b);
+                    kids[kh * 3 + kw] = if holds(erased, 5, a, b) {
+                        self.level2(agent, rr, cc, window(vm, a, b, 5))
+                    } else {
+                        if memo.l2[a * 5 + b] == NONE {
+                            memo.l2[a * 5 + b] =
+                                self.level2(agent, rr, cc, window(memo.mask, a, b, 5));
+                        }
+                        memo.l2[a * 5 + b]
+                    };
                 }
-                self.todo[level].push((idx, kids));
             }
+            self.todo[2].push((idx, kids));
+        }
+        idx
+    }
+
+    /// The level-2 patch of `agent` with corner (r, c) on the map and 5×5 agents bits `mask`,
+    /// scheduled for [`Shard::compute_l2`] if missing.
+    fn level2(&mut self, agent: u32, r: i32, c: i32, mask: u128) -> u32 {
+        let (idx, new) = self.levels[1].get(Key::new(agent, loc(r, c), mask));
+        if new {
+            self.l1_todo.push((idx, agent, r, c, mask as u32));
         }
         idx
     }

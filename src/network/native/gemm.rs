@@ -151,24 +151,48 @@ mod x86 {
     /// Rows of A kept in L2 while all panels are swept (a multiple of the 12-row block).
     const MC: usize = 96;
 
+    /// Depth of one pass over K: a panel's slice (`KC × NR` floats, 32 KiB) stays in L1 while
+    /// the row blocks sweep it. Splitting K only spills and reloads the accumulators, so every
+    /// element still sees its multiply-adds in order `k = 0, 1, …` (same bits).
+    const KC: usize = 256;
+
+    /// Rows `a[r · lda + kk]` for `kk < k` against a panel slice; the accumulators start from
+    /// `bias` (first slice of K) or from what `out` holds (later slices).
     #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
     unsafe fn block512<const R: usize>(
         a: *const f32,
+        lda: usize,
         k: usize,
         panel: *const f32,
         bias: *const f32,
         out: *mut f32,
         ldc: usize,
         cols: usize,
+        resume: bool,
     ) {
         let b0 = _mm512_loadu_ps(bias);
         let b1 = _mm512_loadu_ps(bias.add(16));
         let mut acc = [[b0, b1]; R];
+        if resume {
+            for (r, accr) in acc.iter_mut().enumerate() {
+                let o = out.add(r * ldc);
+                if cols == NR {
+                    accr[0] = _mm512_loadu_ps(o);
+                    accr[1] = _mm512_loadu_ps(o.add(16));
+                } else {
+                    let mut tmp = [0f32; NR];
+                    std::ptr::copy_nonoverlapping(o, tmp.as_mut_ptr(), cols);
+                    accr[0] = _mm512_loadu_ps(tmp.as_ptr());
+                    accr[1] = _mm512_loadu_ps(tmp.as_ptr().add(16));
+                }
+            }
+        }
         for kk in 0..k {
             let p0 = _mm512_loadu_ps(panel.add(kk * NR));
             let p1 = _mm512_loadu_ps(panel.add(kk * NR + 16));
             for (r, accr) in acc.iter_mut().enumerate() {
-                let x = _mm512_set1_ps(*a.add(r * k + kk));
+                let x = _mm512_set1_ps(*a.add(r * lda + kk));
                 accr[0] = _mm512_fmadd_ps(x, p0, accr[0]);
                 accr[1] = _mm512_fmadd_ps(x, p1, accr[1]);
             }
@@ -193,29 +217,42 @@ mod x86 {
         let (ap, cp) = (a.as_ptr(), c.as_mut_ptr());
         for i0 in (0..m).step_by(MC) {
             let i1 = (i0 + MC).min(m);
-            for p in 0..b.panels() {
-                let panel = b.data.as_ptr().add(p * k * NR);
-                let bias = b.bias.as_ptr().add(p * NR);
-                let cols = NR.min(n - p * NR);
-                let mut i = i0;
-                while i < i1 {
-                    let r = (i1 - i).min(12);
-                    let (aa, oo) = (ap.add(i * k), cp.add(i * n + p * NR));
-                    match r {
-                        12 => block512::<12>(aa, k, panel, bias, oo, n, cols),
-                        11 => block512::<11>(aa, k, panel, bias, oo, n, cols),
-                        10 => block512::<10>(aa, k, panel, bias, oo, n, cols),
-                        9 => block512::<9>(aa, k, panel, bias, oo, n, cols),
-                        8 => block512::<8>(aa, k, panel, bias, oo, n, cols),
-                        7 => block512::<7>(aa, k, panel, bias, oo, n, cols),
-                        6 => block512::<6>(aa, k, panel, bias, oo, n, cols),
-                        5 => block512::<5>(aa, k, panel, bias, oo, n, cols),
-                        4 => block512::<4>(aa, k, panel, bias, oo, n, cols),
-                        3 => block512::<3>(aa, k, panel, bias, oo, n, cols),
-                        2 => block512::<2>(aa, k, panel, bias, oo, n, cols),
-                        _ => block512::<1>(aa, k, panel, bias, oo, n, cols),
+            for k0 in (0..k.max(1)).step_by(KC) {
+                let kl = KC.min(k - k0);
+                let resume = k0 > 0;
+                for p in 0..b.panels() {
+                    let panel = b.data.as_ptr().add(p * k * NR + k0 * NR);
+                    let bias = b.bias.as_ptr().add(p * NR);
+                    let cols = NR.min(n - p * NR);
+                    let mut i = i0;
+                    while i < i1 {
+                        let r = (i1 - i).min(12);
+                        let (aa, oo) = (ap.add(i * k + k0), cp.add(i * n + p * NR));
+                        let args = (aa, k, kl, panel, bias, oo, n, cols, resume);
+                        macro_rules! go {
+                            ($r:literal) => {
+                                block512::<$r>(
+                                    args.0, args.1, args.2, args.3, args.4, args.5, args.6, args.7,
+                                    args.8,
+                                )
+                            };
+                        }
+                        match r {
+                            12 => go!(12),
+                            11 => go!(11),
+                            10 => go!(10),
+                            9 => go!(9),
+                            8 => go!(8),
+                            7 => go!(7),
+                            6 => go!(6),
+                            5 => go!(5),
+                            4 => go!(4),
+                            3 => go!(3),
+                            2 => go!(2),
+                            _ => go!(1),
+                        }
+                        i += r;
                     }
-                    i += r;
                 }
             }
         }
