@@ -369,6 +369,11 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=os.path.join(REPO, "models", "eph.onnx"))
     ap.add_argument("--finish", metavar="CKPT", help="skip training: take this trained state_dict through the "
                                                    "priority choice and the export (resumes a run)")
+    ap.add_argument("--init", metavar="CKPT", help="start from this state_dict instead of random weights "
+                                                "(fine-tuning; a fresh optimizer and learning-rate schedule)")
+    ap.add_argument("--keep-data", type=int, default=0, metavar="R",
+                    help="reuse the rounds data0..data{R-1} already in --work and start at round R "
+                         "(with --init: more DAgger rounds on top of a finished run)")
     ap.add_argument("--priority", metavar="SIGN,SCALE", help="use this conflict priority instead of choosing "
                                                            "one on validation instances (e.g. 1,1)")
     args = ap.parse_args(argv)
@@ -397,9 +402,11 @@ def main(argv=None) -> int:
     started = time.time()
     engine(args.work)
     net = eph_arch.EPHNet(eph_arch.Dims())
+    if args.init:
+        net.load_state_dict(torch.load(args.init, map_location="cpu", weights_only=True))
     net.eval()
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
-    total_steps = args.steps0 + args.rounds * args.steps
+    total_steps = (args.steps0 if args.keep_data == 0 else 0) + args.rounds * args.steps
     warm = 100
 
     def lr_at(s):
@@ -418,7 +425,16 @@ def main(argv=None) -> int:
     rounds = []
     first = 0
     step = 0
-    for r in range(args.rounds + 1):
+    for r in range(args.keep_data):
+        rnd = Round(os.path.join(args.work, f"data{r}"))
+        first += sum(1 for _ in open(os.path.join(rnd.path, "episodes.jsonl")))
+        rounds.append(rnd)
+    if args.keep_data:
+        prev = os.path.join(args.work, "history.json")
+        if os.path.exists(prev):
+            history = json.load(open(prev)).get("rounds", [])[: args.keep_data]
+        log(f"reusing rounds 0..{args.keep_data - 1} ({first} episodes) from {args.work}")
+    for r in range(args.keep_data, args.keep_data + args.rounds + (1 if args.keep_data == 0 else 0)):
         model = os.path.join(args.work, f"round{r}-in.onnx")
         write_onnx(net, model, meta)
         episodes = args.episodes0 if r == 0 else args.episodes
