@@ -434,7 +434,10 @@ def main(argv=None) -> int:
         if os.path.exists(prev):
             history = json.load(open(prev)).get("rounds", [])[: args.keep_data]
         log(f"reusing rounds 0..{args.keep_data - 1} ({first} episodes) from {args.work}")
-    for r in range(args.keep_data, args.keep_data + args.rounds + (1 if args.keep_data == 0 else 0)):
+    # A fresh run is round 0 (behaviour cloning) plus --rounds DAgger rounds; a continued one adds
+    # --rounds after the kept ones.
+    end = args.rounds + 1 if args.keep_data == 0 else args.keep_data + args.rounds
+    for r in range(args.keep_data, end):
         model = os.path.join(args.work, f"round{r}-in.onnx")
         write_onnx(net, model, meta)
         episodes = args.episodes0 if r == 0 else args.episodes

@@ -228,13 +228,9 @@ mod x86 {
                     while i < i1 {
                         let r = (i1 - i).min(12);
                         let (aa, oo) = (ap.add(i * k + k0), cp.add(i * n + p * NR));
-                        let args = (aa, k, kl, panel, bias, oo, n, cols, resume);
                         macro_rules! go {
                             ($r:literal) => {
-                                block512::<$r>(
-                                    args.0, args.1, args.2, args.3, args.4, args.5, args.6, args.7,
-                                    args.8,
-                                )
+                                block512::<$r>(aa, k, kl, panel, bias, oo, n, cols, resume)
                             };
                         }
                         match r {
@@ -332,7 +328,13 @@ mod tests {
 
     #[test]
     fn paths_agree_bitwise_and_rows_are_independent() {
-        let (m, k, n) = (13, 37, 45);
+        // The second shape is deeper than one K slice of the AVX-512 path (accumulators resumed).
+        for (m, k, n) in [(13, 37, 45), (14, 600, 40)] {
+            check_shape(m, k, n);
+        }
+    }
+
+    fn check_shape(m: usize, k: usize, n: usize) {
         let w: Vec<f32> = (0..n * k)
             .map(|i| ((i * 7919 % 1000) as f32 - 500.0) * 1e-3)
             .collect();
