@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Train the default EPH model here, on CPU, by imitation of a LaCAM expert with DAgger.
 
-    python models/train.py --work WORKDIR [--seed 0] [--rounds 4] ...     # everything, from scratch
+    python models/train.py --work WORKDIR [--seed 0] ...     # everything, from scratch
 
 The grid side (maps, observations, the EPH decision loop, the expert) is the Rust engine:
 `eph-solve collect` rolls episodes out and writes the states (see src/imitation/dataset.rs for the
@@ -10,14 +10,16 @@ on the same inputs the solver feeds it, including the rollout's hidden state and
 
 Round 0 follows the expert's plans (behaviour cloning); every later round rolls the current model
 out through randomly drawn ensemble members and labels the states it visits (DAgger), keeping all
-earlier data. Loss per agent:
+earlier data. A polish phase ends the run: more optimizer steps over all aggregated data with a
+fresh optimizer and a low-peak schedule (each round only trains briefly on a growing set, and the
+main schedule has annealed to zero by the last one). Loss per agent:
   - cross-entropy of softmax(advantage) against 0.9 x the expert's action + 0.1 x a prior over the
     other actions (distance-reducing > stay > other free moves > blocked), so the runner-up actions
     that conflict resolution falls back to are ranked sensibly;
   - the state value regresses the agent's remaining steps in the expert's plan (/32), so that Q,
     which conflict resolution compares between agents, carries how far each agent still has to go.
     The sign and scale of that term in the exported Q (who wins a conflict) is chosen on held-out
-    generated instances at the end (--priority-grid), never on the evaluation sets.
+    generated instances at the end (PRIORITY_GRID, or --priority), never on the evaluation sets.
 """
 
 from __future__ import annotations
@@ -163,7 +165,20 @@ def prior_targets(obs, torch):
     return w / w.sum(dim=1, keepdim=True)
 
 
-def losses(net, b, torch, value_weight: float):
+def yielding(b, torch):
+    """Agents off their goal whose expert action is not a distance-reducing move: the expert waits
+    or steps aside for someone else (4-5% of labelled agent-steps, nearly all with another agent
+    adjacent). Imitation is weakest here: the weights after the last round pick the expert's action
+    in about 31% of them, against 89% overall (the `yielding` column of the polish log)."""
+    lab = b["label"]
+    ok = lab != 255
+    safe = torch.where(ok, lab, torch.zeros_like(lab))
+    better = b["obs"][:, 2:6, 4, 4] > 0
+    greedy = torch.gather(torch.cat([better, torch.zeros_like(better[:, :1])], dim=1), 1, safe[:, None])[:, 0]
+    return ok & (b["dist"] > 0) & ~greedy
+
+
+def losses(net, b, torch, value_weight: float, yield_weight: float = 1.0):
     F = torch.nn.functional
     adv, v, _ = forward(net, b, torch)
     lab = b["label"]
@@ -172,12 +187,17 @@ def losses(net, b, torch, value_weight: float):
     target = 0.9 * F.one_hot(safe, 5).float() + 0.1 * prior_targets(b["obs"], torch)
     # Agents waiting on their goal count fully: one that steps off it costs the whole team a step.
     w = ok.float()
+    if yield_weight != 1.0:
+        w = w * torch.where(yielding(b, torch), torch.full_like(w, yield_weight), torch.ones_like(w))
     ce = -(target * F.log_softmax(adv, dim=1)).sum(dim=1)
     ce = (ce * w).sum() / w.sum().clamp(min=1.0)
     vt = b["ctg"] / CTG_SCALE
     vl = (F.smooth_l1_loss(v, vt, reduction="none") * ok.float()).sum() / ok.float().sum().clamp(min=1.0)
-    acc = ((adv.argmax(1) == lab) & ok).float().sum() / ok.float().sum().clamp(min=1.0)
-    return ce + value_weight * vl, {"ce": ce.item(), "value": vl.item(), "acc": acc.item()}
+    hit = (adv.argmax(1) == lab) & ok
+    acc = hit.float().sum() / ok.float().sum().clamp(min=1.0)
+    y = yielding(b, torch)
+    yacc = (hit & y).float().sum() / y.float().sum().clamp(min=1.0)
+    return ce + value_weight * vl, {"ce": ce.item(), "value": vl.item(), "acc": acc.item(), "yacc": yacc.item()}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -317,18 +337,18 @@ def select_priority(net, work: str, args, log):
 # ----------------------------------------------------------------------------------------------
 
 
-def train_round(net, opt, rounds, rng, torch, args, steps: int, lr_at, step0: int, log):
+def train_round(net, opt, rounds, rng, torch, args, steps: int, lr_at, step0: int, log, yield_weight=1.0):
     net.train()
     done = 0
     t0 = time.time()
-    stats = {"ce": 0.0, "value": 0.0, "acc": 0.0}
+    stats = {"ce": 0.0, "value": 0.0, "acc": 0.0, "yacc": 0.0}
     seen = 0
     while done < steps:
         for batch in team_batches(rounds, rng, args.batch_agents):
             for g in opt.param_groups:
                 g["lr"] = lr_at(step0 + done)
             b = gather(rounds, batch, torch)
-            loss, st = losses(net, b, torch, args.value_weight)
+            loss, st = losses(net, b, torch, args.value_weight, yield_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
@@ -339,7 +359,8 @@ def train_round(net, opt, rounds, rng, torch, args, steps: int, lr_at, step0: in
             done += 1
             if done % 50 == 0 or done == steps:
                 log(f"    step {step0 + done}: ce {stats['ce'] / seen:.4f} value {stats['value'] / seen:.4f} "
-                    f"acc {stats['acc'] / seen:.3f} lr {lr_at(step0 + done):.2e} "
+                    f"acc {stats['acc'] / seen:.3f} (yielding {stats['yacc'] / seen:.3f}) "
+                    f"lr {lr_at(step0 + done):.2e} "
                     f"({(time.time() - t0) / done:.2f} s/step)")
                 stats = {k: 0.0 for k in stats}
                 seen = 0
@@ -374,6 +395,13 @@ def main(argv=None) -> int:
     ap.add_argument("--keep-data", type=int, default=0, metavar="R",
                     help="reuse the rounds data0..data{R-1} already in --work and start at round R "
                          "(with --init: more DAgger rounds on top of a finished run)")
+    ap.add_argument("--polish-steps", type=int, default=1200, metavar="N",
+                    help="after the rounds, N more optimizer steps over all aggregated data: a warm "
+                         "restart with a fresh optimizer and schedule (0: none)")
+    ap.add_argument("--polish-lr", type=float, default=2e-4, help="peak learning rate of the polish phase")
+    ap.add_argument("--yield-weight", type=float, default=1.0,
+                    help="loss weight of the yielding states in the polish phase (see yielding(); "
+                         "1 = unweighted; 2 and 4 measured worse, see the model card)")
     ap.add_argument("--priority", metavar="SIGN,SCALE", help="use this conflict priority instead of choosing "
                                                            "one on validation instances (e.g. 1,1)")
     args = ap.parse_args(argv)
@@ -465,8 +493,31 @@ def main(argv=None) -> int:
         step += steps
         log(f"round {r}: trained {steps} steps in {time.time() - t0:.0f} s")
         torch.save(net.state_dict(), os.path.join(args.work, f"round{r}.pth"))
+    if args.polish_steps:
+        polish(net, rounds, torch, args, log)
     torch.save(net.state_dict(), os.path.join(args.work, "trained.pth"))
     return finish(net, args, history, started, log, torch)
+
+
+def polish(net, rounds, torch, args, log):
+    """A last pass over all aggregated data (optionally with the yielding states weighted up, see
+    `yielding`). It has its own Adam, schedule and batch order (a fresh generator from --seed), so
+    it gives the same weights whether it follows the rounds in one run or a finished run
+    (--init --keep-data R --rounds 0)."""
+    rng = np.random.default_rng(args.seed)
+    opt = torch.optim.Adam(net.parameters(), lr=args.polish_lr)
+    warm = 50
+
+    def lr_at(s):
+        if s < warm:
+            return args.polish_lr * (s + 1) / warm
+        return args.polish_lr * 0.5 * (1 + math.cos(math.pi * min(1.0, (s - warm) / max(1, args.polish_steps - warm))))
+
+    t0 = time.time()
+    log(f"polish: {args.polish_steps} steps on {len(rounds)} rounds, yielding states x{args.yield_weight:g}, "
+        f"lr {args.polish_lr:g}")
+    train_round(net, opt, rounds, rng, torch, args, args.polish_steps, lr_at, 0, log, args.yield_weight)
+    log(f"polish: done in {time.time() - t0:.0f} s")
 
 
 def finish(net, args, history, started, log, torch) -> int:
