@@ -165,16 +165,14 @@ def prior_targets(obs, torch):
     return w / w.sum(dim=1, keepdim=True)
 
 
-def yielding(b, torch):
+def yielding(b, ok, safe, torch):
     """Agents off their goal whose expert action is not a distance-reducing move: the expert waits
     or steps aside for someone else (4-5% of labelled agent-steps, nearly all with another agent
     adjacent). Imitation is weakest here: the weights after the last round pick the expert's action
     in about 31% of them, against 89% overall (the `yielding` column of the polish log)."""
-    lab = b["label"]
-    ok = lab != 255
-    safe = torch.where(ok, lab, torch.zeros_like(lab))
     better = b["obs"][:, 2:6, 4, 4] > 0
-    greedy = torch.gather(torch.cat([better, torch.zeros_like(better[:, :1])], dim=1), 1, safe[:, None])[:, 0]
+    # A fifth, all-false column: stay is never distance-reducing.
+    greedy = torch.cat([better, torch.zeros_like(better[:, :1])], dim=1).gather(1, safe[:, None])[:, 0]
     return ok & (b["dist"] > 0) & ~greedy
 
 
@@ -187,15 +185,15 @@ def losses(net, b, torch, value_weight: float, yield_weight: float = 1.0):
     target = 0.9 * F.one_hot(safe, 5).float() + 0.1 * prior_targets(b["obs"], torch)
     # Agents waiting on their goal count fully: one that steps off it costs the whole team a step.
     w = ok.float()
+    y = yielding(b, ok, safe, torch)
     if yield_weight != 1.0:
-        w = w * torch.where(yielding(b, torch), torch.full_like(w, yield_weight), torch.ones_like(w))
+        w = w * torch.where(y, torch.full_like(w, yield_weight), torch.ones_like(w))
     ce = -(target * F.log_softmax(adv, dim=1)).sum(dim=1)
     ce = (ce * w).sum() / w.sum().clamp(min=1.0)
     vt = b["ctg"] / CTG_SCALE
     vl = (F.smooth_l1_loss(v, vt, reduction="none") * ok.float()).sum() / ok.float().sum().clamp(min=1.0)
     hit = (adv.argmax(1) == lab) & ok
     acc = hit.float().sum() / ok.float().sum().clamp(min=1.0)
-    y = yielding(b, torch)
     yacc = (hit & y).float().sum() / y.float().sum().clamp(min=1.0)
     return ce + value_weight * vl, {"ce": ce.item(), "value": vl.item(), "acc": acc.item(), "yacc": yacc.item()}
 
@@ -337,6 +335,15 @@ def select_priority(net, work: str, args, log):
 # ----------------------------------------------------------------------------------------------
 
 
+def warm_cosine(peak: float, warm: int, total: int):
+    """Learning rate at step s: linear warm-up over `warm` steps, then cosine to 0 at `total`."""
+    def lr_at(s):
+        if s < warm:
+            return peak * (s + 1) / warm
+        return peak * 0.5 * (1 + math.cos(math.pi * min(1.0, (s - warm) / max(1, total - warm))))
+    return lr_at
+
+
 def train_round(net, opt, rounds, rng, torch, args, steps: int, lr_at, step0: int, log, yield_weight=1.0):
     net.train()
     done = 0
@@ -435,12 +442,7 @@ def main(argv=None) -> int:
     net.eval()
     opt = torch.optim.Adam(net.parameters(), lr=args.lr)
     total_steps = (args.steps0 if args.keep_data == 0 else 0) + args.rounds * args.steps
-    warm = 100
-
-    def lr_at(s):
-        if s < warm:
-            return args.lr * (s + 1) / warm
-        return args.lr * 0.5 * (1 + math.cos(math.pi * min(1.0, (s - warm) / max(1, total_steps - warm))))
+    lr_at = warm_cosine(args.lr, 100, total_steps)
 
     meta = {"eph.exporter": "models/train.py (intermediate)", "eph.contract_version": "1"}
     history = []
@@ -506,13 +508,7 @@ def polish(net, rounds, torch, args, log):
     (--init --keep-data R --rounds 0)."""
     rng = np.random.default_rng(args.seed)
     opt = torch.optim.Adam(net.parameters(), lr=args.polish_lr)
-    warm = 50
-
-    def lr_at(s):
-        if s < warm:
-            return args.polish_lr * (s + 1) / warm
-        return args.polish_lr * 0.5 * (1 + math.cos(math.pi * min(1.0, (s - warm) / max(1, args.polish_steps - warm))))
-
+    lr_at = warm_cosine(args.polish_lr, 50, args.polish_steps)
     t0 = time.time()
     log(f"polish: {args.polish_steps} steps on {len(rounds)} rounds, yielding states x{args.yield_weight:g}, "
         f"lr {args.polish_lr:g}")
