@@ -402,9 +402,10 @@ def main(argv=None) -> int:
     ap.add_argument("--keep-data", type=int, default=0, metavar="R",
                     help="reuse the rounds data0..data{R-1} already in --work and start at round R "
                          "(with --init: more DAgger rounds on top of a finished run)")
-    ap.add_argument("--polish-steps", type=int, default=1200, metavar="N",
+    ap.add_argument("--polish-steps", type=int, default=2400, metavar="N",
                     help="after the rounds, N more optimizer steps over all aggregated data: a warm "
-                         "restart with a fresh optimizer and schedule (0: none)")
+                         "restart with a fresh optimizer and schedule (0: none; 1200 measured worse at "
+                         "128 agents, see the model card)")
     ap.add_argument("--polish-lr", type=float, default=2e-4, help="peak learning rate of the polish phase")
     ap.add_argument("--yield-weight", type=float, default=1.0,
                     help="loss weight of the yielding states in the polish phase (see yielding(); "
