@@ -153,13 +153,19 @@ def forward(net, b, torch):
     return adv, v, q
 
 
+def closer_moves(obs):
+    """(N, 4) flags for up, down, left, right: the neighbour is strictly closer to the agent's goal
+    (heuristic channels 2-5 at the centre cell of the field of view)."""
+    return obs[:, 2:6, 4, 4] > 0
+
+
 def prior_targets(obs, torch):
     """Soft prior over actions from the observation's centre cell: distance-reducing moves 1.0,
     stay 0.5, other moves to free cells 0.2, moves into a visible obstacle 0 (normalised)."""
     c = 4
-    better = obs[:, 2:6, c, c]  # up, down, left, right: neighbour strictly closer to the goal
+    better = closer_moves(obs)
     blocked = torch.stack([obs[:, 1, c - 1, c], obs[:, 1, c + 1, c], obs[:, 1, c, c - 1], obs[:, 1, c, c + 1]], 1)
-    w = torch.where(better > 0, torch.full_like(better, 1.0), torch.full_like(better, 0.2))
+    w = torch.where(better, torch.full_like(blocked, 1.0), torch.full_like(blocked, 0.2))
     w = torch.where(blocked > 0, torch.zeros_like(w), w)
     w = torch.cat([w, torch.full_like(w[:, :1], 0.5)], dim=1)
     return w / w.sum(dim=1, keepdim=True)
@@ -170,7 +176,7 @@ def yielding(b, ok, safe, torch):
     or steps aside for someone else (4-5% of labelled agent-steps, nearly all with another agent
     adjacent). Imitation is weakest here: the weights after the last round pick the expert's action
     in about 31% of them, against 89% overall (the `yielding` column of the polish log)."""
-    better = b["obs"][:, 2:6, 4, 4] > 0
+    better = closer_moves(b["obs"])
     # A fifth, all-false column: stay is never distance-reducing.
     greedy = torch.cat([better, torch.zeros_like(better[:, :1])], dim=1).gather(1, safe[:, None])[:, 0]
     return ok & (b["dist"] > 0) & ~greedy
@@ -187,7 +193,7 @@ def losses(net, b, torch, value_weight: float, yield_weight: float = 1.0):
     w = ok.float()
     y = yielding(b, ok, safe, torch)
     if yield_weight != 1.0:
-        w = w * torch.where(y, torch.full_like(w, yield_weight), torch.ones_like(w))
+        w = torch.where(y, w * yield_weight, w)
     ce = -(target * F.log_softmax(adv, dim=1)).sum(dim=1)
     ce = (ce * w).sum() / w.sum().clamp(min=1.0)
     vt = b["ctg"] / CTG_SCALE
