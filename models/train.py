@@ -182,7 +182,18 @@ def yielding(b, ok, safe, torch):
     return ok & (b["dist"] > 0) & ~greedy
 
 
-def losses(net, b, torch, value_weight: float, yield_weight: float = 1.0):
+def making_way(b, ok, safe, torch):
+    """Agent-steps where the expert moves an agent to a cell that is not closer to its goal: it
+    steps off its goal or backs away so that someone else can pass (1.6% + 3.1% of the labelled
+    agent-steps). Every remaining failure of the shipped model ends in a state that needs this,
+    and its weights pick the expert's move in only 35% (off the goal) and 47% (backing away) of
+    them, against 90% overall (the `making way` column of the polish log). Unlike `yielding` it
+    holds no waits, so weighting it up does not teach waiting."""
+    better = torch.cat([closer_moves(b["obs"]), torch.ones_like(b["obs"][:, :1, 4, 4] > 0)], dim=1)
+    return ok & (safe < 4) & ~better.gather(1, safe[:, None])[:, 0]
+
+
+def losses(net, b, torch, value_weight: float, yield_weight: float = 1.0, way_weight: float = 1.0):
     F = torch.nn.functional
     adv, v, _ = forward(net, b, torch)
     lab = b["label"]
@@ -194,6 +205,9 @@ def losses(net, b, torch, value_weight: float, yield_weight: float = 1.0):
     y = yielding(b, ok, safe, torch)
     if yield_weight != 1.0:
         w = torch.where(y, w * yield_weight, w)
+    mw = making_way(b, ok, safe, torch)
+    if way_weight != 1.0:
+        w = torch.where(mw, w * way_weight, w)
     ce = -(target * F.log_softmax(adv, dim=1)).sum(dim=1)
     ce = (ce * w).sum() / w.sum().clamp(min=1.0)
     vt = b["ctg"] / CTG_SCALE
@@ -201,7 +215,9 @@ def losses(net, b, torch, value_weight: float, yield_weight: float = 1.0):
     hit = (adv.argmax(1) == lab) & ok
     acc = hit.float().sum() / ok.float().sum().clamp(min=1.0)
     yacc = (hit & y).float().sum() / y.float().sum().clamp(min=1.0)
-    return ce + value_weight * vl, {"ce": ce.item(), "value": vl.item(), "acc": acc.item(), "yacc": yacc.item()}
+    wacc = (hit & mw).float().sum() / mw.float().sum().clamp(min=1.0)
+    return ce + value_weight * vl, {"ce": ce.item(), "value": vl.item(), "acc": acc.item(), "yacc": yacc.item(),
+                                    "wacc": wacc.item()}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -350,18 +366,19 @@ def warm_cosine(peak: float, warm: int, total: int):
     return lr_at
 
 
-def train_round(net, opt, rounds, rng, torch, args, steps: int, lr_at, step0: int, log, yield_weight=1.0):
+def train_round(net, opt, rounds, rng, torch, args, steps: int, lr_at, step0: int, log, yield_weight=1.0,
+                way_weight=1.0):
     net.train()
     done = 0
     t0 = time.time()
-    stats = {"ce": 0.0, "value": 0.0, "acc": 0.0, "yacc": 0.0}
+    stats = {"ce": 0.0, "value": 0.0, "acc": 0.0, "yacc": 0.0, "wacc": 0.0}
     seen = 0
     while done < steps:
         for batch in team_batches(rounds, rng, args.batch_agents):
             for g in opt.param_groups:
                 g["lr"] = lr_at(step0 + done)
             b = gather(rounds, batch, torch)
-            loss, st = losses(net, b, torch, args.value_weight, yield_weight)
+            loss, st = losses(net, b, torch, args.value_weight, yield_weight, way_weight)
             opt.zero_grad(set_to_none=True)
             loss.backward()
             torch.nn.utils.clip_grad_norm_(net.parameters(), 1.0)
@@ -372,7 +389,8 @@ def train_round(net, opt, rounds, rng, torch, args, steps: int, lr_at, step0: in
             done += 1
             if done % 50 == 0 or done == steps:
                 log(f"    step {step0 + done}: ce {stats['ce'] / seen:.4f} value {stats['value'] / seen:.4f} "
-                    f"acc {stats['acc'] / seen:.3f} (yielding {stats['yacc'] / seen:.3f}) "
+                    f"acc {stats['acc'] / seen:.3f} (yielding {stats['yacc'] / seen:.3f}, "
+                    f"making way {stats['wacc'] / seen:.3f}) "
                     f"lr {lr_at(step0 + done):.2e} "
                     f"({(time.time() - t0) / done:.2f} s/step)")
                 stats = {k: 0.0 for k in stats}
@@ -416,6 +434,9 @@ def main(argv=None) -> int:
     ap.add_argument("--yield-weight", type=float, default=1.0,
                     help="loss weight of the yielding states in the polish phase (see yielding(); "
                          "1 = unweighted; 2 and 4 measured worse, see the model card)")
+    ap.add_argument("--way-weight", type=float, default=1.0,
+                    help="loss weight of the making-way states in the polish phase (see making_way(); "
+                         "1 = unweighted; 3 measured no better, see the model card)")
     ap.add_argument("--priority", metavar="SIGN,SCALE", help="use this conflict priority instead of choosing "
                                                            "one on validation instances (e.g. 1,1)")
     args = ap.parse_args(argv)
@@ -518,8 +539,10 @@ def polish(net, rounds, torch, args, log):
     lr_at = warm_cosine(args.polish_lr, 50, args.polish_steps)
     t0 = time.time()
     log(f"polish: {args.polish_steps} steps on {len(rounds)} rounds, yielding states x{args.yield_weight:g}, "
+        f"making-way states x{args.way_weight:g}, "
         f"lr {args.polish_lr:g}")
-    train_round(net, opt, rounds, rng, torch, args, args.polish_steps, lr_at, 0, log, args.yield_weight)
+    train_round(net, opt, rounds, rng, torch, args, args.polish_steps, lr_at, 0, log, args.yield_weight,
+                args.way_weight)
     log(f"polish: done in {time.time() - t0:.0f} s")
 
 
