@@ -171,26 +171,28 @@ def prior_targets(obs, torch):
     return w / w.sum(dim=1, keepdim=True)
 
 
-def yielding(b, ok, safe, torch):
+def expert_closer(b, safe, torch):
+    """Per agent-step: the expert's action is a distance-reducing move (never true for stay)."""
+    better = closer_moves(b["obs"])
+    return torch.cat([better, torch.zeros_like(better[:, :1])], dim=1).gather(1, safe[:, None])[:, 0]
+
+
+def yielding(b, ok, closer):
     """Agents off their goal whose expert action is not a distance-reducing move: the expert waits
     or steps aside for someone else (4-5% of labelled agent-steps, nearly all with another agent
     adjacent). Imitation is weakest here: the weights after the last round pick the expert's action
     in about 31% of them, against 89% overall (the `yielding` column of the polish log)."""
-    better = closer_moves(b["obs"])
-    # A fifth, all-false column: stay is never distance-reducing.
-    greedy = torch.cat([better, torch.zeros_like(better[:, :1])], dim=1).gather(1, safe[:, None])[:, 0]
-    return ok & (b["dist"] > 0) & ~greedy
+    return ok & (b["dist"] > 0) & ~closer
 
 
-def making_way(b, ok, safe, torch):
+def making_way(ok, safe, closer):
     """Agent-steps where the expert moves an agent to a cell that is not closer to its goal: it
     steps off its goal or backs away so that someone else can pass (1.6% + 3.1% of the labelled
     agent-steps). Every remaining failure of the shipped model ends in a state that needs this,
     and its weights pick the expert's move in only 35% (off the goal) and 47% (backing away) of
     them, against 90% overall (the `making way` column of the polish log). Unlike `yielding` it
     holds no waits, so weighting it up does not teach waiting."""
-    better = torch.cat([closer_moves(b["obs"]), torch.ones_like(b["obs"][:, :1, 4, 4] > 0)], dim=1)
-    return ok & (safe < 4) & ~better.gather(1, safe[:, None])[:, 0]
+    return ok & (safe < 4) & ~closer
 
 
 def losses(net, b, torch, value_weight: float, yield_weight: float = 1.0, way_weight: float = 1.0):
@@ -202,10 +204,11 @@ def losses(net, b, torch, value_weight: float, yield_weight: float = 1.0, way_we
     target = 0.9 * F.one_hot(safe, 5).float() + 0.1 * prior_targets(b["obs"], torch)
     # Agents waiting on their goal count fully: one that steps off it costs the whole team a step.
     w = ok.float()
-    y = yielding(b, ok, safe, torch)
+    closer = expert_closer(b, safe, torch)
+    y = yielding(b, ok, closer)
     if yield_weight != 1.0:
         w = torch.where(y, w * yield_weight, w)
-    mw = making_way(b, ok, safe, torch)
+    mw = making_way(ok, safe, closer)
     if way_weight != 1.0:
         w = torch.where(mw, w * way_weight, w)
     ce = -(target * F.log_softmax(adv, dim=1)).sum(dim=1)
