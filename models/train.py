@@ -293,26 +293,42 @@ def check_forward(net, rnd: Round, torch, teams: int = 64) -> float:
 # conflict (PIBT's rule); -1: the one closer to its goal wins (what an RL-trained Q tends to do);
 # 0: the advantage alone decides.
 PRIORITY_GRID = ((1.0, 1.0), (1.0, 3.0), (-1.0, 1.0), (-1.0, 3.0), (0.0, 1.0))
+# (family, `eph-solve gen` arguments, agents, instances; None = --val-agents / --val-count).
+# "aisles" is the congestion check: long one-cell aisles, crowded enough that the priorities land
+# between 25% and 60% there (at 128 agents all but one solved 0 of 6).
 VALIDATION = (
-    ("random", ["random", "--size", "40", "--density", "0.3"]),
-    ("warehouse", ["warehouse"]),
-    ("rooms", ["rooms", "--height", "48", "--width", "48", "--room", "8", "--clutter", "0.05"]),
+    ("random", ["random", "--size", "40", "--density", "0.3"], None, None),
+    ("warehouse", ["warehouse"], None, None),
+    ("rooms", ["rooms", "--height", "48", "--width", "48", "--room", "8", "--clutter", "0.05"], None, None),
+    ("aisles", ["warehouse", "--shelf-rows", "10", "--shelf-cols", "6", "--shelf-width", "10", "--aisle", "1",
+                "--border", "6"], 100, 12),
 )
+CONGESTED = "aisles"
 
 
-def validation_set(work: str, agents: int, count: int) -> str:
+def validation_families(args):
+    """(name, gen arguments, agents, instances) with the defaults filled in."""
+    return [(name, gen, agents or args.val_agents, count or args.val_count) for name, gen, agents, count in VALIDATION]
+
+
+def validation_set(work: str, families) -> str:
     """Generated instances (seeds 10_000+, far from the training episodes' seeds; never an
-    evaluation map)."""
+    evaluation map). Rebuilt when the families differ from the ones it was made for."""
     root = os.path.join(work, "validation")
-    if os.path.isdir(root):
+    spec = json.dumps(families)
+    stamp = os.path.join(root, "families.json")
+    if os.path.exists(stamp) and open(stamp).read() == spec:
         return root
     tmp = root + ".tmp"
     shutil.rmtree(tmp, ignore_errors=True)
-    for name, gen in VALIDATION:
+    for name, gen, agents, count in families:
         for k in range(count):
             cmd = [engine(), "gen", *gen, "--agents", str(agents), "--seed", str(10_000 + k),
                    "--out", tmp, "--name", f"{name}-{k}"]
             subprocess.run(cmd, check=True, capture_output=True)
+    with open(os.path.join(tmp, "families.json"), "w") as f:
+        f.write(spec)
+    shutil.rmtree(root, ignore_errors=True)
     os.replace(tmp, root)
     return root
 
@@ -329,27 +345,34 @@ def bench(model: str, glob: str, agents: int, threads: int, out: str) -> dict:
 
 
 def select_priority(net, work: str, args, log):
-    """Scores every PRIORITY_GRID entry with the full ensemble on the validation instances:
-    highest success rate, then lowest mean episode length."""
-    val = validation_set(work, args.val_agents, args.val_count)
+    """Scores every PRIORITY_GRID entry with the full ensemble on the validation instances. The
+    congested family decides first, then the mean success rate of the others, then the mean EL/LB
+    over all families. Why that order: at 48 agents almost every priority solves the light families,
+    so with a plain mean the choice came down to one random 40x40 instance, and on three of four
+    sets of weights it picked a priority that solves 8 to 44 points fewer warehouse scen files at
+    128 agents than -1x1 on the same weights (model card, "The priority choice")."""
+    families = validation_families(args)
+    val = validation_set(work, families)
     best = None
     results = []
     for sign, scale in PRIORITY_GRID:
         model = os.path.join(work, f"priority{sign:+.0f}x{scale:g}.onnx")
         write_onnx(net, model, {"eph.contract_version": "1"}, sign, scale)
         row = {"sign": sign, "scale": scale}
-        for name, _ in VALIDATION:
-            st = bench(model, os.path.join(val, f"{name}-*.scen"), args.val_agents, args.threads,
+        for name, _, agents, _ in families:
+            st = bench(model, os.path.join(val, f"{name}-*.scen"), agents, args.threads,
                        os.path.join(work, f"val-{name}-{sign:+.0f}x{scale:g}.json"))
-            row[name] = {"success_rate": st["success_rate"], "mean_episode_length": st["mean_episode_length"],
+            row[name] = {"agents": agents, "instances": st["instances"], "success_rate": st["success_rate"],
+                         "mean_episode_length": st["mean_episode_length"],
                          "el_over_lb": st["mean_el_over_lower_bound"]}
-        row["success_rate"] = sum(row[n]["success_rate"] for n, _ in VALIDATION) / len(VALIDATION)
-        row["el_over_lb"] = sum(row[n]["el_over_lb"] for n, _ in VALIDATION) / len(VALIDATION)
-        log(f"  priority sign {sign:+.0f} scale {scale:g}: success {row['success_rate']:.3f}, "
-            f"EL/LB {row['el_over_lb']:.3f} " +
-            " ".join(f"{n} {row[n]['success_rate']:.2f}/{row[n]['el_over_lb']:.3f}" for n, _ in VALIDATION))
+        light = [n for n, *_ in families if n != CONGESTED]
+        row["light_success_rate"] = sum(row[n]["success_rate"] for n in light) / len(light)
+        row["el_over_lb"] = sum(row[n]["el_over_lb"] for n, *_ in families) / len(families)
+        log(f"  priority sign {sign:+.0f} scale {scale:g}: {CONGESTED} {row[CONGESTED]['success_rate']:.3f}, "
+            f"others {row['light_success_rate']:.3f}, EL/LB {row['el_over_lb']:.3f} " +
+            " ".join(f"{n} {row[n]['success_rate']:.2f}/{row[n]['el_over_lb']:.3f}" for n, *_ in families))
         results.append(row)
-        key = (-row["success_rate"], row["el_over_lb"])
+        key = (-row[CONGESTED]["success_rate"], -row["light_success_rate"], row["el_over_lb"])
         if best is None or key < best[0]:
             best = (key, sign, scale)
     return best[1], best[2], results
@@ -419,8 +442,10 @@ def main(argv=None) -> int:
     ap.add_argument("--max-agents", type=int, default=64)
     ap.add_argument("--max-nodes", type=int, default=20000)
     ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--val-agents", type=int, default=48, help="agents per validation instance")
-    ap.add_argument("--val-count", type=int, default=6, help="validation instances per map family")
+    ap.add_argument("--val-agents", type=int, default=48,
+                    help="agents per validation instance (families without their own count)")
+    ap.add_argument("--val-count", type=int, default=6,
+                    help="validation instances per map family (families without their own count)")
     ap.add_argument("--out", default=os.path.join(REPO, "models", "eph.onnx"))
     ap.add_argument("--finish", metavar="CKPT", help="skip training: take this trained state_dict through the "
                                                    "priority choice and the export (resumes a run)")
@@ -429,10 +454,10 @@ def main(argv=None) -> int:
     ap.add_argument("--keep-data", type=int, default=0, metavar="R",
                     help="reuse the rounds data0..data{R-1} already in --work and start at round R "
                          "(with --init: more DAgger rounds on top of a finished run)")
-    ap.add_argument("--polish-steps", type=int, default=2400, metavar="N",
+    ap.add_argument("--polish-steps", type=int, default=4800, metavar="N",
                     help="after the rounds, N more optimizer steps over all aggregated data: a warm "
-                         "restart with a fresh optimizer and schedule (0: none; 1200 measured worse at "
-                         "128 agents, see the model card)")
+                         "restart with a fresh optimizer and schedule (0: none; 1200 and 2400 measured "
+                         "worse at 128 agents, see the model card)")
     ap.add_argument("--polish-lr", type=float, default=2e-4, help="peak learning rate of the polish phase")
     ap.add_argument("--yield-weight", type=float, default=1.0,
                     help="loss weight of the yielding states in the polish phase (see yielding(); "
