@@ -188,7 +188,7 @@ def yielding(b, ok, closer):
 def making_way(ok, safe, closer):
     """Agent-steps where the expert moves an agent to a cell that is not closer to its goal: it
     steps off its goal or backs away so that someone else can pass (1.6% + 3.1% of the labelled
-    agent-steps). Every remaining failure of the shipped model ends in a state that needs this,
+    agent-steps). Every remaining failure of the 2400-step model ended in a state that needs this,
     and its weights pick the expert's move in only 35% (off the goal) and 47% (backing away) of
     them, against 90% overall (the `making way` column of the polish log). Unlike `yielding` it
     holds no waits, so weighting it up does not teach waiting."""
@@ -317,8 +317,10 @@ def validation_set(work: str, families) -> str:
     root = os.path.join(work, "validation")
     spec = json.dumps(families)
     stamp = os.path.join(root, "families.json")
-    if os.path.exists(stamp) and open(stamp).read() == spec:
-        return root
+    if os.path.exists(stamp):
+        with open(stamp) as f:
+            if f.read() == spec:
+                return root
     tmp = root + ".tmp"
     shutil.rmtree(tmp, ignore_errors=True)
     for name, gen, agents, count in families:
@@ -353,6 +355,7 @@ def select_priority(net, work: str, args, log):
     128 agents than -1x1 on the same weights (model card, "The priority choice")."""
     families = validation_families(args)
     val = validation_set(work, families)
+    light = [n for n, *_ in families if n != CONGESTED]
     best = None
     results = []
     for sign, scale in PRIORITY_GRID:
@@ -365,7 +368,6 @@ def select_priority(net, work: str, args, log):
             row[name] = {"agents": agents, "instances": st["instances"], "success_rate": st["success_rate"],
                          "mean_episode_length": st["mean_episode_length"],
                          "el_over_lb": st["mean_el_over_lower_bound"]}
-        light = [n for n, *_ in families if n != CONGESTED]
         row["light_success_rate"] = sum(row[n]["success_rate"] for n in light) / len(light)
         row["el_over_lb"] = sum(row[n]["el_over_lb"] for n, *_ in families) / len(families)
         log(f"  priority sign {sign:+.0f} scale {scale:g}: {CONGESTED} {row[CONGESTED]['success_rate']:.3f}, "
@@ -443,9 +445,9 @@ def main(argv=None) -> int:
     ap.add_argument("--max-nodes", type=int, default=20000)
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--val-agents", type=int, default=48,
-                    help="agents per validation instance (families without their own count)")
+                    help="agents per validation instance (families without their own agent count)")
     ap.add_argument("--val-count", type=int, default=6,
-                    help="validation instances per map family (families without their own count)")
+                    help="validation instances per map family (families without their own instance count)")
     ap.add_argument("--out", default=os.path.join(REPO, "models", "eph.onnx"))
     ap.add_argument("--finish", metavar="CKPT", help="skip training: take this trained state_dict through the "
                                                    "priority choice and the export (resumes a run)")
