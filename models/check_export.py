@@ -2,11 +2,13 @@
 """Re-verify an existing EPH .onnx model against its checkpoint (for CI where torch is present).
 
     python models/check_export.py --checkpoint CKPT.pth --model MODEL.onnx [--seed S] [--rebuild] [--bench]
+                                  [--state-scale F]
 
 Checks: the contract's inputs/outputs (names, dtypes, ranks, fixed sizes), contract version and the
 checkpoint sha256 in metadata_props, then ONNX Runtime (CPU, 1 thread) against the PyTorch oracle as
 export.py does. --rebuild also re-exports in memory and requires identical bytes (catches a stale
-model file or a non-deterministic exporter). --bench times one Run at N=64 (K~256) and N=4.
+model file or a non-deterministic exporter). --state-scale F checks a priority variant (export.py
+--state-scale F of the same checkpoint); the model's eph.state_scale must say the same. --bench times one Run at N=64 (K~256) and N=4.
 Exit 0 ok, 1 verification/contract failure, 2 checkpoint problem.
 """
 
@@ -69,6 +71,8 @@ def main(argv=None) -> int:
     ap.add_argument("--heads", type=int, default=4)
     ap.add_argument("--rebuild", action="store_true", help="require byte-identical re-export")
     ap.add_argument("--bench", action="store_true", help="time one Run (1 thread) at N=64 and N=4")
+    ap.add_argument("--state-scale", type=float, default=1.0, metavar="F",
+                    help="the model is export.py --state-scale F of the checkpoint")
     args = ap.parse_args(argv)
 
     import torch
@@ -83,13 +87,17 @@ def main(argv=None) -> int:
     model = onnx.load_from_string(model_bytes)
     onnx.checker.check_model(model, full_check=True)
     errs = check_interface(model, dims, sha)
+    have = float({p.key: p.value for p in model.metadata_props}.get("eph.state_scale", "1.0"))
+    if have != args.state_scale:
+        errs.append(f"the model's eph.state_scale is {have!r}, not --state-scale {args.state_scale!r}")
     for e in errs:
         print(f"FAIL {e}")
     if errs:
         print("check FAILED (interface / metadata; ORT was not compared)")
         return 1
+    export.scale_state(sd, sd_np, args.state_scale)
     net = eph_arch.build_oracle(sd, dims)
-    meta = export.metadata_for(dims, args.checkpoint, sha)
+    meta = export.metadata_for(dims, args.checkpoint, sha, args.state_scale)
     meta["eph.source_checkpoint"] = {p.key: p.value for p in model.metadata_props}.get(
         "eph.source_checkpoint", meta["eph.source_checkpoint"])
     rebuilt, forced, _ = export.build_all(sd_np, dims, meta)

@@ -2,7 +2,7 @@
 """Evaluate a model on the paper's test sets (and the thousand-agent scen files) with the benchmark
 runner, and print the model card's table: ours next to the paper's, with the makespan lower bound.
 
-    python models/evaluate.py [--model models/eph.onnx] [--limit N] [--only den312d,warehouse]
+    python models/evaluate.py [--model models/eph.models] [--limit N] [--only den312d,warehouse]
                               [--agents 4,8,16,32,64] [--scen-agents 128,256] [--scen-limit N]
                               [--out results.json]
 
@@ -86,7 +86,8 @@ def markdown(rows) -> str:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[1], formatter_class=argparse.RawTextHelpFormatter)
-    ap.add_argument("--model", default=os.path.join(REPO, "models", "eph.onnx"))
+    ap.add_argument("--model", default=os.path.join(REPO, "models", "eph.models"),
+                    help="an .onnx file, or a .models list run as one ensemble (default: the shipped list)")
     ap.add_argument("--limit", type=int, help="first N instances per test-set setting (default all 100)")
     ap.add_argument("--only", help="comma-separated kinds: den312d, warehouse, 40length")
     ap.add_argument("--agents", default=",".join(map(str, AGENTS)), help="test-set agent counts ('' = none)")

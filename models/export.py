@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Export an EPH checkpoint (official state_dict layout) to the one-graph-per-step ONNX contract.
 
-    python models/export.py --checkpoint CKPT.pth --out MODEL.onnx [--seed S]
+    python models/export.py --checkpoint CKPT.pth --out MODEL.onnx [--seed S] [--state-scale F]
 
 1. loads the state_dict (torch.load, map_location=cpu, weights_only=True) and checks it strictly by
    name, shape and dtype (exit 2 with one message listing every problem);
@@ -10,7 +10,9 @@
 4. checks ONNX Runtime (CPU, 1 thread, optimised and unoptimised) against the oracle on random
    inputs (verify.py); above 1e-4 or on any comm-flag / greedy-action disagreement: exit 1, no file;
 5. writes the model (metadata_props included) and prints a summary.
-The output is deterministic: the same checkpoint gives the same bytes.
+The output is deterministic: the same checkpoint gives the same bytes. --state-scale F exports the
+checkpoint with its state-value head (state.weight, state.bias) multiplied by F: the same network
+with another conflict priority (models/README.md), recorded as eph.state_scale in the metadata.
 See models/README.md for the contract.
 """
 
@@ -39,8 +41,17 @@ def load_checked(path: str, heads: int = 4):
     return sd, sd_np, dims, eph_arch.sha256_file(path)
 
 
-def metadata_for(dims, ckpt_path: str, ckpt_sha: str) -> dict:
-    return {
+def scale_state(sd, sd_np, factor: float):
+    """Multiplies the state-value head by `factor` in both copies (float32, as training folds it)."""
+    if factor == 1.0:
+        return
+    for k in ("state.weight", "state.bias"):
+        sd_np[k] = sd_np[k] * np.float32(factor)
+        sd[k] = sd[k] * factor
+
+
+def metadata_for(dims, ckpt_path: str, ckpt_sha: str, state_scale: float = 1.0) -> dict:
+    meta = {
         "eph.contract_version": str(onnx_graph.CONTRACT_VERSION),
         "eph.opset": str(onnx_graph.OPSET),
         "eph.hidden_size": str(dims.hidden),
@@ -55,6 +66,9 @@ def metadata_for(dims, ckpt_path: str, ckpt_sha: str) -> dict:
         "eph.source_checkpoint_sha256": ckpt_sha,
         "eph.exporter": "models/export.py",
     }
+    if state_scale != 1.0:  # absent at 1, so plain exports keep their bytes
+        meta["eph.state_scale"] = repr(float(state_scale))
+    return meta
 
 
 def build_all(sd_np, dims, meta):
@@ -89,7 +103,12 @@ def main(argv=None) -> int:
     ap.add_argument("--seed", type=int, default=0, help="seed of the random verification inputs (default 0)")
     ap.add_argument("--heads", type=int, default=4, help="attention heads of the CommLayers (not stored "
                                                           "in checkpoints; the reference uses 4)")
+    ap.add_argument("--state-scale", type=float, default=1.0, metavar="F",
+                    help="multiply the state-value head by F (another conflict priority of the same network)")
     args = ap.parse_args(argv)
+    if not (np.isfinite(args.state_scale) and args.state_scale != 0):
+        print(f"error: --state-scale {args.state_scale}: give a finite, non-zero factor", file=sys.stderr)
+        return 2
 
     import torch
 
@@ -102,8 +121,12 @@ def main(argv=None) -> int:
     print(f"checkpoint {args.checkpoint}: {len(sd)} tensors, "
           f"{sum(v.numel() for v in sd.values()):,} parameters, sha256 {sha}")
     print(f"sizes: {dims.as_dict()}")
+    scale_state(sd, sd_np, args.state_scale)
+    if args.state_scale != 1.0:
+        print(f"state-value head scaled by {args.state_scale!r}")
     net = eph_arch.build_oracle(sd, dims)
-    model_bytes, forced_bytes, model = build_all(sd_np, dims, metadata_for(dims, args.checkpoint, sha))
+    model_bytes, forced_bytes, model = build_all(sd_np, dims,
+                                                 metadata_for(dims, args.checkpoint, sha, args.state_scale))
     if not run_checks(net, sd_np, dims, model_bytes, forced_bytes, args.seed):
         print("error: verification failed, nothing written", file=sys.stderr)
         return 1

@@ -20,6 +20,9 @@ main schedule has annealed to zero by the last one). Loss per agent:
     which conflict resolution compares between agents, carries how far each agent still has to go.
     The sign and scale of that term in the exported Q (who wins a conflict) is chosen on held-out
     generated instances at the end (PRIORITY_GRID, or --priority), never on the evaluation sets.
+    Several priorities solve different instances, so the end product is a *set* of exports (up to
+    --models, chosen greedily on the same validation instances) and a `.models` list that the
+    engine runs as one ensemble: the lowest makespan over all of them.
 """
 
 from __future__ import annotations
@@ -292,7 +295,7 @@ def check_forward(net, rnd: Round, torch, teams: int = 64) -> float:
 # (sign, scale) of the state value inside the exported Q. +1: an agent with more steps to go wins a
 # conflict (PIBT's rule); -1: the one closer to its goal wins (what an RL-trained Q tends to do);
 # 0: the advantage alone decides.
-PRIORITY_GRID = ((1.0, 1.0), (1.0, 3.0), (-1.0, 1.0), (-1.0, 3.0), (0.0, 1.0))
+PRIORITY_GRID = ((1.0, 1.0), (1.0, 3.0), (-1.0, 1.0), (-1.0, 3.0), (0.0, 1.0), (-1.0, 0.5), (-1.0, 2.0))
 # (family, `eph-solve gen` arguments, agents, instances; None = --val-agents / --val-count).
 # "aisles" is the congestion check: long one-cell aisles, crowded enough that the priorities land
 # between 25% and 60% there (at 128 agents all but one solved 0 of 6).
@@ -358,6 +361,7 @@ def select_priority(net, work: str, args, log):
     light = [n for n, *_ in families if n != CONGESTED]
     best = None
     results = []
+    outcomes = {}
     for sign, scale in PRIORITY_GRID:
         model = os.path.join(work, f"priority{sign:+.0f}x{scale:g}.onnx")
         write_onnx(net, model, {"eph.contract_version": "1"}, sign, scale)
@@ -368,6 +372,8 @@ def select_priority(net, work: str, args, log):
             row[name] = {"agents": agents, "instances": st["instances"], "success_rate": st["success_rate"],
                          "mean_episode_length": st["mean_episode_length"],
                          "el_over_lb": st["mean_el_over_lower_bound"]}
+            outcomes[(sign, scale), name] = [(r["success"], r["episode_length"], r["makespan_lower_bound"])
+                                             for r in st["results"]]
         row["light_success_rate"] = sum(row[n]["success_rate"] for n in light) / len(light)
         row["el_over_lb"] = sum(row[n]["el_over_lb"] for n, *_ in families) / len(families)
         log(f"  priority sign {sign:+.0f} scale {scale:g}: {CONGESTED} {row[CONGESTED]['success_rate']:.3f}, "
@@ -377,7 +383,49 @@ def select_priority(net, work: str, args, log):
         key = (-row[CONGESTED]["success_rate"], -row["light_success_rate"], row["el_over_lb"])
         if best is None or key < best[0]:
             best = (key, sign, scale)
-    return best[1], best[2], results
+    return best[1], best[2], results, outcomes
+
+
+def union_key(chosen, outcomes, families):
+    """select_priority's key for an ensemble over several priorities, from the per-instance
+    results: an instance is solved if any priority solves it, in the fewest steps among those that
+    do (the engine's selection), else it counts at the cap. (With one priority: its own key.)"""
+    rates, ratios = {}, {}
+    for name, *_ in families:
+        per = [outcomes[p, name] for p in chosen]
+        solved, ratio = 0, 0.0
+        for runs in zip(*per):
+            ok = [el for success, el, _ in runs if success]
+            lb = runs[0][2]
+            solved += bool(ok)
+            ratio += (min(ok) if ok else max(el for _, el, _ in runs)) / lb
+        rates[name] = solved / len(per[0])
+        ratios[name] = ratio / len(per[0])
+    light = [n for n, *_ in families if n != CONGESTED]
+    return (-rates[CONGESTED], -sum(rates[n] for n in light) / len(light),
+            sum(ratios.values()) / len(ratios))
+
+
+def select_set(first, outcomes, families, most: int, log):
+    """Greedy forward selection: start from the best single priority, add the one whose union
+    improves the key most, while it improves and fewer than `most` are chosen. Each added model
+    costs one more full ensemble per solve, hence the cap."""
+    chosen = [first]
+    key = union_key(chosen, outcomes, families)
+    steps = [{"set": list(chosen), "key": list(key)}]
+    while len(chosen) < most:
+        cands = [p for p in PRIORITY_GRID if p not in chosen]
+        if not cands:
+            break
+        k, p = min((union_key(chosen + [p], outcomes, families), p) for p in cands)
+        if not k < key:
+            break
+        chosen.append(p)
+        key = k
+        steps.append({"set": list(chosen), "key": list(key)})
+        log(f"  set {' '.join(f'{a:+.0f}x{b:g}' for a, b in chosen)}: {CONGESTED} {-key[0]:.3f}, "
+            f"others {-key[1]:.3f}, EL/LB {key[2]:.3f}")
+    return chosen, steps
 
 
 # ----------------------------------------------------------------------------------------------
@@ -469,7 +517,12 @@ def main(argv=None) -> int:
                          "1 = unweighted; 3 measured no better, see the model card)")
     ap.add_argument("--priority", metavar="SIGN,SCALE", help="use this conflict priority instead of choosing "
                                                            "one on validation instances (e.g. 1,1)")
+    ap.add_argument("--models", type=int, default=3, metavar="K",
+                    help="export up to K priorities, chosen greedily on the validation instances, and list "
+                         "them in the .models file beside --out (each one more ensemble per solve)")
     args = ap.parse_args(argv)
+    if args.models < 1:
+        ap.error("--models must be at least 1")
     if args.priority:
         try:
             sign, scale = (float(x) for x in args.priority.split(","))
@@ -576,25 +629,64 @@ def polish(net, rounds, torch, args, log):
     log(f"polish: done in {time.time() - t0:.0f} s")
 
 
+def variant_path(out: str, sign: float, scale: float) -> str:
+    """Where the export with another priority goes: beside --out, e.g. eph-priority-1x2.onnx."""
+    stem, ext = os.path.splitext(out)
+    return f"{stem}-priority{sign:+.0f}x{scale:g}{ext}"
+
+
+def list_path(out: str) -> str:
+    """The model list beside --out (eph.onnx -> eph.models), which the engine's default reads."""
+    return os.path.splitext(out)[0] + ".models"
+
+
+def export(ckpt: str, out: str, state_scale: float = 1.0):
+    cmd = [sys.executable, os.path.join(REPO, "models", "export.py"), "--checkpoint", ckpt, "--out", out]
+    if state_scale != 1.0:
+        cmd += ["--state-scale", repr(state_scale)]
+    if subprocess.run(cmd).returncode != 0:
+        raise SystemExit(f"error: export.py refused {ckpt} (see above)")
+
+
 def finish(net, args, history, started, log, torch) -> int:
+    steps = []
     if args.priority:
         sign, scale = (float(x) for x in args.priority.split(","))
         table = []
+        chosen = [(sign, scale)]
         log(f"priority given: sign {sign:+.0f} scale {scale:g}")
     else:
         log("choosing the conflict priority on validation instances")
-        sign, scale, table = select_priority(net, args.work, args, log)
+        sign, scale, table, outcomes = select_priority(net, args.work, args, log)
         log(f"chosen: sign {sign:+.0f} scale {scale:g}")
+        chosen, steps = select_set((sign, scale), outcomes, validation_families(args), args.models, log)
+        log("chosen set: " + " ".join(f"{a:+.0f}x{b:g}" for a, b in chosen))
     ckpt = os.path.join(args.work, "final.pth")
     torch.save({k: torch.from_numpy(v) for k, v in state_dict_np(net, sign, scale).items()}, ckpt)
     with open(os.path.join(args.work, "history.json"), "w") as f:
         json.dump({"args": vars(args), "rounds": history, "priority": {"sign": sign, "scale": scale,
-                   "validation": table}, "seconds": time.time() - started}, f, indent=1)
-    r = subprocess.run([sys.executable, os.path.join(REPO, "models", "export.py"), "--checkpoint", ckpt,
-                        "--out", args.out])
-    if r.returncode != 0:
-        raise SystemExit("error: export.py refused the trained checkpoint (see above)")
-    log(f"done in {time.time() - started:.0f} s; checkpoint {ckpt}, model {args.out}")
+                   "validation": table, "set": chosen, "set_steps": steps},
+                   "seconds": time.time() - started}, f, indent=1)
+    export(ckpt, args.out)
+    files = [args.out]
+    # The other priorities: the first export's checkpoint with its state head rescaled (exact for
+    # these factors, and re-checkable from that one checkpoint); from the raw weights if the first
+    # priority zeroed the head.
+    if sign * scale != 0:
+        base, base_factor = ckpt, sign * scale
+    else:
+        base, base_factor = os.path.join(args.work, "raw.pth"), 1.0
+        torch.save(net.state_dict(), base)
+    for a, b in chosen[1:]:
+        files.append(variant_path(args.out, a, b))
+        export(base, files[-1], a * b / base_factor)
+    listing = list_path(args.out)
+    with open(listing, "w") as f:
+        f.write("# One network, exported with the conflict priorities models/train.py chose (see\n"
+                "# models/README.md); eph-solve runs its ensemble on each, lowest makespan wins.\n")
+        for path in files:
+            f.write(os.path.relpath(path, os.path.dirname(os.path.abspath(listing))) + "\n")
+    log(f"done in {time.time() - started:.0f} s; checkpoint {ckpt}, models {' '.join(files)}, list {listing}")
     return 0
 
 

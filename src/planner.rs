@@ -2,8 +2,8 @@
 //!
 //! - [`Problem`]: an instance checked for validity plus its per-goal data, from files
 //!   ([`Problem::load`]) or memory ([`Problem::from_grid`]); [`Problem::with_starts`] re-plans.
-//! - [`Planner`]: the model and its ONNX Runtime sessions, loaded once ([`Planner::load`]),
-//!   shared by every [`Planner::solve`] (also across threads).
+//! - [`Planner`]: the model (or models, [`Planner::load_all`]) and its ONNX Runtime sessions,
+//!   loaded once ([`Planner::load`]), shared by every [`Planner::solve`] (also across threads).
 //! - [`SolveOptions`]: which ensemble or member, the step cap, threads; [`Planner::check`]
 //!   validates them without solving.
 //! - [`Outcome`]: the validated solution and every member's run.
@@ -43,7 +43,7 @@ use std::time::{Duration, Instant};
 
 use crate::ensemble::{
     run_all_profiled, run_member, select, Backend, Cut, EnsembleOptions, MemberConfig, MemberRun,
-    Preset, Profile,
+    Preset, Profile, Seat,
 };
 use crate::error::{Error, Result};
 use crate::grid::{Grid, Pos};
@@ -185,9 +185,11 @@ fn gib(bytes: u64) -> String {
 /// What to run.
 #[derive(Clone, Debug)]
 pub struct SolveOptions {
-    /// The ensemble, in order (selection ties go to the lowest index).
+    /// The ensemble of each model, in order (selection ties go to the lowest index). A planner
+    /// with several models runs all of them on every model: member `k` of model `m` has index
+    /// `m × members.len() + k`.
     pub members: Vec<MemberConfig>,
-    /// Run only this member of `members` (reported under its index).
+    /// Run only this member (an index over all models' members, see `members`).
     pub only_member: Option<usize>,
     /// Step cap; None = the instance's own cap or the reference's cap for the map.
     pub max_steps: Option<usize>,
@@ -278,6 +280,8 @@ pub struct Outcome {
     pub solution: Solution,
     /// The members that ran, in order (one when `only_member` was set).
     pub members: Vec<MemberConfig>,
+    /// The model each of them ran (an index into [`Planner::models`]).
+    pub models: Vec<usize>,
     /// Their runs, in the same order.
     pub runs: Vec<MemberRun>,
     /// Position of the selected run in `runs`.
@@ -292,11 +296,16 @@ pub struct Outcome {
     pub time_limited: bool,
 }
 
-/// A loaded model and its reusable ONNX Runtime sessions. `Send + Sync`: share one planner
+/// Loaded models and their reusable ONNX Runtime sessions. `Send + Sync`: share one planner
 /// (e.g. in an `Arc`) between threads; concurrent solves borrow separate sessions.
+///
+/// With several models (e.g. one network exported with several conflict priorities, see
+/// `models/README.md`) every solve runs the whole ensemble on each of them and selects over all
+/// members with the reference's rule, first model first: a superset of any one model's members,
+/// so per instance it never solves less or later than the first model alone.
 #[derive(Debug)]
 pub struct Planner {
-    sessions: SessionPool,
+    sessions: Vec<SessionPool>,
     backend: Backend,
 }
 
@@ -308,22 +317,46 @@ impl Planner {
         Ok(Planner::new(OnnxModel::load(model)?))
     }
 
+    /// Loads several models (in order: selection ties go to the first) with the errors of
+    /// [`Planner::load`]; [`crate::network::set::model_files`] expands `.models` list files.
+    pub fn load_all<P: AsRef<Path>>(models: &[P]) -> Result<Planner> {
+        let models = models
+            .iter()
+            .map(OnnxModel::load)
+            .collect::<Result<Vec<_>>>()?;
+        Planner::from_models(models)
+    }
+
     /// A planner on the native engine where the model allows it (else ONNX Runtime).
     pub fn new(model: OnnxModel) -> Planner {
-        let sessions = SessionPool::new(model);
-        let backend = if sessions.native().is_ok() {
+        Planner::from_models(vec![model]).expect("one model")
+    }
+
+    /// A planner over one or more models, on the native engine where all of them allow it.
+    /// Fails ([`Error::Usage`]) when `models` is empty.
+    pub fn from_models(models: Vec<OnnxModel>) -> Result<Planner> {
+        if models.is_empty() {
+            return Err(Error::usage(
+                "no model given",
+                "give at least one .onnx file",
+            ));
+        }
+        let sessions: Vec<SessionPool> = models.into_iter().map(SessionPool::new).collect();
+        let backend = if sessions.iter().all(|s| s.native().is_ok()) {
             Backend::Native
         } else {
             Backend::Ort
         };
-        Planner { sessions, backend }
+        Ok(Planner { sessions, backend })
     }
 
-    /// Chooses the engine for solves and replays (fails if the native engine cannot run the
+    /// Chooses the engine for solves and replays (fails if the native engine cannot run a
     /// model).
     pub fn with_backend(mut self, backend: Backend) -> Result<Planner> {
         if backend == Backend::Native {
-            self.sessions.native()?;
+            for s in &self.sessions {
+                s.native()?;
+            }
         }
         self.backend = backend;
         Ok(self)
@@ -333,9 +366,14 @@ impl Planner {
         self.backend
     }
 
-    /// The model this planner runs.
+    /// The first model this planner runs (the only one, unless loaded with several).
     pub fn model(&self) -> &OnnxModel {
-        self.sessions.model()
+        self.sessions[0].model()
+    }
+
+    /// Every model, in order.
+    pub fn models(&self) -> impl ExactSizeIterator<Item = &OnnxModel> {
+        self.sessions.iter().map(SessionPool::model)
     }
 
     /// The step cap a solve of `problem` with `options` uses.
@@ -363,14 +401,20 @@ impl Planner {
     /// ensemble, `only_member` in range, and trajectories that fit [`MAX_MEMORY_BYTES`].
     /// [`Planner::solve`] runs the same checks; the CLI calls this before loading the model.
     pub fn check(problem: &Problem, options: &SolveOptions) -> Result<usize> {
-        Planner::plan(problem, options).map(|(t, _, _)| t)
+        Planner::check_models(problem, options, 1)
     }
 
-    /// The checks of [`Planner::check`]; also returns the members to run and their indices.
+    /// [`Planner::check`] for a planner that will run `models` models.
+    pub fn check_models(problem: &Problem, options: &SolveOptions, models: usize) -> Result<usize> {
+        Planner::plan(problem, options, models).map(|(t, _, _)| t)
+    }
+
+    /// The checks of [`Planner::check`]; also returns the seats to run and their indices.
     fn plan(
         problem: &Problem,
         options: &SolveOptions,
-    ) -> Result<(usize, Vec<MemberConfig>, Vec<usize>)> {
+        models: usize,
+    ) -> Result<(usize, Vec<Seat>, Vec<usize>)> {
         let max_steps = Planner::step_cap(problem, options)?;
         if options.threads == Some(0) {
             return Err(Error::usage(
@@ -378,23 +422,23 @@ impl Planner {
                 "omit --threads to use all cores",
             ));
         }
-        let (members, indices): (Vec<MemberConfig>, Vec<usize>) = match options.only_member {
-            None => (
-                options.members.clone(),
-                (0..options.members.len()).collect(),
-            ),
-            Some(k) if k < options.members.len() => (vec![options.members[k]], vec![k]),
+        let all = Seat::all(models, &options.members);
+        let (members, indices): (Vec<Seat>, Vec<usize>) = match options.only_member {
+            None => (all.clone(), (0..all.len()).collect()),
+            Some(k) if k < all.len() => (vec![all[k]], vec![k]),
             Some(k) => {
+                let per_model = if models > 1 {
+                    format!(" ({models} models × {})", options.members.len())
+                } else {
+                    String::new()
+                };
                 return Err(Error::usage(
                     format!(
-                        "member {k} does not exist: the ensemble has {} members",
-                        options.members.len()
+                        "member {k} does not exist: the ensemble has {} members{per_model}",
+                        all.len()
                     ),
-                    format!(
-                        "choose a member in 0..={}",
-                        options.members.len().saturating_sub(1)
-                    ),
-                ))
+                    format!("choose a member in 0..={}", all.len().saturating_sub(1)),
+                ));
             }
         };
         if members.is_empty() {
@@ -429,17 +473,20 @@ impl Planner {
     /// [`Error::Runtime`] when ONNX Runtime fails. A plan that fails validation would be a bug
     /// in eph and is reported as [`Error::Runtime`], never returned.
     pub fn solve(&self, problem: &Problem, options: &SolveOptions) -> Result<Outcome> {
-        let (max_steps, members, indices) = Planner::plan(problem, options)?;
+        let (max_steps, seats, indices) = Planner::plan(problem, options, self.sessions.len())?;
+        let members: Vec<MemberConfig> = seats.iter().map(|s| s.config).collect();
+        let models: Vec<usize> = seats.iter().map(|s| s.model).collect();
         let instance = problem.instance();
         let started = Instant::now();
         let log_bytes = (max_steps as u64)
             .saturating_mul(members.len() as u64)
             .saturating_mul(StepLog::bytes_per_step(instance.num_agents()) as u64);
+        let pools: Vec<&SessionPool> = self.sessions.iter().collect();
         let (runs, profile) = run_all_profiled(
             instance,
             problem.fields(),
-            &self.sessions,
-            &members,
+            &pools,
+            &seats,
             &EnsembleOptions {
                 max_steps,
                 threads: options.threads,
@@ -461,8 +508,15 @@ impl Planner {
             chosen,
         );
         solution.selected_member = indices[chosen];
-        for (m, &i) in solution.members.iter_mut().zip(&indices) {
+        for ((m, &i), &model) in solution.members.iter_mut().zip(&indices).zip(&models) {
             m.index = i;
+            m.model = model;
+        }
+        if self.sessions.len() > 1 {
+            solution.models = self
+                .models()
+                .map(|m| m.path().display().to_string())
+                .collect();
         }
         if time_limited {
             solution.status = "time limit";
@@ -485,6 +539,7 @@ impl Planner {
         Ok(Outcome {
             solution,
             members,
+            models,
             runs,
             selected_run: chosen,
             max_steps,
@@ -494,20 +549,28 @@ impl Planner {
         })
     }
 
-    /// Runs one member again with an observer (for traces and recordings). Members are
-    /// deterministic, so this replays exactly the episode the solve produced.
+    /// Runs one member of model `model` again with an observer (for traces and recordings).
+    /// Members are deterministic, so this replays exactly the episode the solve produced.
     pub fn replay(
         &self,
         problem: &Problem,
+        model: usize,
         member: &MemberConfig,
         max_steps: usize,
         observer: &mut dyn StepObserver,
     ) -> Result<MemberRun> {
+        let Some(sessions) = self.sessions.get(model) else {
+            return Err(Error::usage(
+                format!(
+                    "model {model} does not exist: the planner has {}",
+                    self.sessions.len()
+                ),
+                "replay a model of Outcome::models",
+            ));
+        };
         if self.backend == Backend::Native {
-            let mut policy = crate::network::native::NativePolicy::new(
-                self.sessions.native()?,
-                problem.fields(),
-            );
+            let mut policy =
+                crate::network::native::NativePolicy::new(sessions.native()?, problem.fields());
             return run_member(
                 problem.instance(),
                 problem.fields(),
@@ -517,7 +580,7 @@ impl Planner {
                 observer,
             );
         }
-        let mut session = self.sessions.get()?;
+        let mut session = sessions.get()?;
         let mut policy = session.policy();
         run_member(
             problem.instance(),

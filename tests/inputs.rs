@@ -1041,6 +1041,21 @@ fn invalid_flag_combinations_exit_2() {
     let ts = s(&ts).to_string();
     let here = dir.join("same.json");
     let nodir = "/nonexistent-dir/out.json".to_string();
+    let model = s(&repo("models/eph.onnx")).to_string();
+    let nested = dir.join("nested.models");
+    std::fs::write(
+        &nested,
+        format!("{}\n", repo("models/eph.models").display()),
+    )
+    .unwrap();
+    let nested = s(&nested).to_string();
+    let nested_error = format!(
+        "nested.models:1:1: `{}` is itself a model list",
+        repo("models/eph.models").display()
+    );
+    let blank = dir.join("blank.models");
+    std::fs::write(&blank, "# no models\n").unwrap();
+    let blank = s(&blank).to_string();
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (
             vec!["--scen", &sc],
@@ -1055,8 +1070,29 @@ fn invalid_flag_combinations_exit_2() {
             "the thread count must be at least 1",
         ),
         (
-            vec!["--scen", &sc, "--max-steps", "5", "--member", "15"],
-            "--member 15 does not exist: eph-structured has 15 members",
+            vec!["--scen", &sc, "--max-steps", "5", "--member", "45"],
+            "--member 45 does not exist: eph-structured has 15 members on each of 3 models (45 in all)",
+        ),
+        (
+            vec![
+                "--scen",
+                &sc,
+                "--max-steps",
+                "5",
+                "--member",
+                "15",
+                "--model",
+                &model,
+            ],
+            "--member 15 does not exist: eph-structured has 15 members\n",
+        ),
+        (
+            vec!["--scen", &sc, "--max-steps", "5", "--model", &nested],
+            &nested_error,
+        ),
+        (
+            vec!["--scen", &sc, "--max-steps", "5", "--model", &blank],
+            "blank.models: the model list names no model",
         ),
         (
             vec![
@@ -1070,6 +1106,8 @@ fn invalid_flag_combinations_exit_2() {
                 "3",
                 "--member",
                 "2",
+                "--model",
+                &model,
             ],
             "--member 2 does not exist: tau x rho grid has 2 members",
         ),
@@ -1122,7 +1160,7 @@ fn invalid_flag_combinations_exit_2() {
         ),
         (
             vec!["--scen", &sc, "--max-steps", "1000000000000"],
-            "needs up to 223517.4 GiB of trajectories, more than the limit of 8.0 GiB",
+            "2 agents and 45 member(s) needs up to 670552.3 GiB of trajectories, more than the limit of 8.0 GiB",
         ),
         // clap's own checks.
         (
@@ -1749,7 +1787,9 @@ fn solve_output_is_byte_identical_across_thread_counts_and_runs() {
         match &first {
             None => {
                 let v: serde_json::Value = serde_json::from_slice(&bytes[0]).unwrap();
-                assert_eq!(v["members"].as_array().unwrap().len(), 22);
+                // eph-random on each of the shipped list's three models.
+                assert_eq!(v["members"].as_array().unwrap().len(), 3 * 22);
+                assert_eq!(v["models"].as_array().unwrap().len(), 3);
                 first = Some(bytes);
             }
             Some(want) => {
@@ -1766,7 +1806,14 @@ fn solve_output_is_byte_identical_across_thread_counts_and_runs() {
     // The library, one planner reused (pooled sessions, per-goal fields shared by a re-plan),
     // gives the same bytes as the command line.
     let want = &first.unwrap()[0];
-    let planner = Planner::load(repo("models/eph.onnx")).unwrap();
+    // The CLI's default is the shipped model list.
+    // (Relative, as the CLI finds it: cargo runs tests in the package root.)
+    let models = eph::network::set::model_files(&[Path::new("models/eph.models")]).unwrap();
+    assert!(
+        models.len() > 1,
+        "models/eph.models lists several priorities"
+    );
+    let planner = Planner::load_all(&models).unwrap();
     let problem = Problem::load(&Source::Scen {
         path: scen,
         agents: Some(12),
@@ -1788,6 +1835,83 @@ fn solve_output_is_byte_identical_across_thread_counts_and_runs() {
             got.as_bytes() == &want[..],
             "library solve (threads {threads}) differs from the CLI's"
         );
+    }
+}
+
+/// An ensemble over several models is the union of their single-model ensembles: model by model
+/// the same runs, then the reference's selection over all of them (first model first), and the
+/// lockstep early stop changes none of it. Two genuinely different networks: the shipped one and
+/// the random parity fixture.
+#[test]
+fn an_ensemble_over_several_models_is_the_union_of_their_ensembles() {
+    use eph::ensemble::select;
+    let a = repo("models/eph.onnx");
+    let b = repo("tests/fixtures/random-eph-seed0.onnx");
+    let single = [Planner::load(&a).unwrap(), Planner::load(&b).unwrap()];
+    let both = Planner::load_all(&[&a, &b]).unwrap();
+    let flipped = Planner::load_all(&[&b, &a]).unwrap();
+    assert_eq!(both.models().len(), 2);
+    for (scen, agents) in [
+        ("maps/random-40-demo.scen", 24),
+        ("maps/warehouse-demo.scen", 16),
+    ] {
+        let problem = Problem::load(&Source::Scen {
+            path: repo(scen),
+            agents: Some(agents),
+            map: None,
+        })
+        .unwrap();
+        let full = SolveOptions::for_problem(&problem)
+            .max_steps(96)
+            .full_ensemble(true);
+        let m = full.members.len();
+        let alone: Vec<_> = single
+            .iter()
+            .map(|p| p.solve(&problem, &full).unwrap())
+            .collect();
+        let union = both.solve(&problem, &full).unwrap();
+        assert_eq!(union.runs.len(), 2 * m);
+        assert_eq!(union.models, [vec![0; m], vec![1; m]].concat());
+        for (k, run) in union.runs.iter().enumerate() {
+            let want = &alone[k / m].runs[k % m];
+            assert_eq!(
+                (run.success, run.steps, &run.trajectory),
+                (want.success, want.steps, &want.trajectory),
+                "{scen}: member {k}"
+            );
+        }
+        let all: Vec<_> = alone.iter().flat_map(|o| o.runs.clone()).collect();
+        let chosen = select(&all);
+        assert_eq!(union.solution.selected_member, chosen, "{scen}");
+        assert_eq!(union.solution.makespan, all[chosen].steps, "{scen}");
+        let best = alone
+            .iter()
+            .filter(|o| o.solution.success)
+            .map(|o| o.solution.makespan)
+            .min();
+        assert_eq!(union.solution.success, best.is_some(), "{scen}");
+        if let Some(best) = best {
+            assert_eq!(union.solution.makespan, best, "{scen}");
+        }
+        let json = serde_json::to_value(&union.solution).unwrap();
+        assert_eq!(json["models"].as_array().unwrap().len(), 2);
+        assert_eq!(json["members"][m]["model"], 1);
+        // Early stop: the same selection and plan.
+        let fast = both
+            .solve(&problem, &full.clone().full_ensemble(false))
+            .unwrap();
+        assert_eq!(fast.solution.selected_member, chosen, "{scen}");
+        assert_eq!(fast.solution.paths, union.solution.paths, "{scen}");
+        // The order of the models only decides ties.
+        let other = flipped.solve(&problem, &full).unwrap();
+        assert_eq!(other.solution.makespan, union.solution.makespan, "{scen}");
+        assert_eq!(other.solution.success, union.solution.success, "{scen}");
+        // A member of the second model alone, by its index over both.
+        let one = both
+            .solve(&problem, &full.clone().only_member(m + 1))
+            .unwrap();
+        assert_eq!(one.models, vec![1]);
+        assert_eq!(one.runs[0].trajectory, alone[1].runs[1].trajectory);
     }
 }
 

@@ -37,9 +37,10 @@ pub struct BenchArgs {
     #[arg(long, value_name = "K")]
     pub member: Option<usize>,
 
-    /// The ONNX model (default: models/eph.onnx).
-    #[arg(long, value_name = "FILE.onnx")]
-    pub model: Option<PathBuf>,
+    /// The ONNX model, or several (comma-separated, or a `.models` list) run as one ensemble,
+    /// as for a solve (default: models/eph.models).
+    #[arg(long, value_name = "FILE.onnx|FILE.models", value_delimiter = ',')]
+    pub model: Vec<PathBuf>,
 
     /// Step cap for every instance (default: each instance's own cap).
     #[arg(long, value_name = "T")]
@@ -212,11 +213,8 @@ fn settings(args: &BenchArgs) -> Result<Vec<Setting>> {
 pub fn run(args: &BenchArgs) -> Result<()> {
     let settings = settings(args)?;
     let load_start = bench::load_average();
-    let model = args
-        .model
-        .clone()
-        .unwrap_or_else(super::solve::default_model);
-    let planner = Planner::load(&model)?;
+    let models = super::solve::model_files(&args.model)?;
+    let planner = Planner::load_all(&models)?;
     let backends: Vec<Backend> = match args.backend {
         BackendChoice::Native => vec![Backend::Native],
         BackendChoice::Ort => vec![Backend::Ort],
@@ -224,7 +222,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     };
     let planners: Vec<Planner> = backends
         .iter()
-        .map(|&b| Planner::load(&model)?.with_backend(b))
+        .map(|&b| Planner::load_all(&models)?.with_backend(b))
         .collect::<Result<_>>()?;
     drop(planner);
     let time_limit = super::solve::time_limit(args.time_limit)?;
@@ -317,7 +315,8 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 load_average_start: load_start,
                 load_average_end: bench::load_average(),
             },
-            "model": model.display().to_string(),
+            "model": models.iter().map(|m| m.display().to_string()).collect::<Vec<_>>().join(","),
+            "models": models.iter().map(|m| m.display().to_string()).collect::<Vec<_>>(),
             "ensemble": ensemble_name,
             "max_steps": args.max_steps,
             "full_ensemble": args.full_ensemble,

@@ -16,9 +16,11 @@ pub struct SolveArgs {
     #[command(flatten)]
     pub instance: InstanceArgs,
 
-    /// The ONNX model (contract: models/README.md). Default: models/eph.onnx of this repository.
-    #[arg(long, value_name = "FILE.onnx")]
-    pub model: Option<PathBuf>,
+    /// The ONNX model (contract: models/README.md), or several (`--model a.onnx,b.onnx` or a
+    /// `.models` list file): the ensemble then runs on each, and the lowest makespan over all
+    /// of them wins (ties to the first). Default: models/eph.models of this repository.
+    #[arg(long, value_name = "FILE.onnx|FILE.models", value_delimiter = ',')]
+    pub model: Vec<PathBuf>,
 
     /// Ensemble preset. Default by map kind: eph-random (the reference's configs/eph.py, 22
     /// members) for square 40x40 / 80x80 random maps, eph-structured (configs/eph-sacha.py, 15
@@ -88,12 +90,23 @@ pub enum Outcome {
     Unsolved,
 }
 
+/// The shipped default: `models/eph.models` (found from the working directory, else from this
+/// repository).
 pub fn default_model() -> PathBuf {
-    let local = PathBuf::from("models/eph.onnx");
+    let local = PathBuf::from("models/eph.models");
     if local.is_file() {
         local
     } else {
-        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/eph.onnx")
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models/eph.models")
+    }
+}
+
+/// The model files `--model` names (lists expanded), or the default's.
+pub fn model_files(args: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    if args.is_empty() {
+        eph::network::set::model_files(&[default_model()])
+    } else {
+        eph::network::set::model_files(args)
     }
 }
 
@@ -121,16 +134,23 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         log_steps: args.rerun.wanted() || args.trace.is_some(),
     };
     // Check the arguments against the instance before the (slower) model load.
-    if let Some(k) = args.member.filter(|&k| k >= options.members.len()) {
+    let models = model_files(&args.model)?;
+    let seats = options.members.len() * models.len();
+    if let Some(k) = args.member.filter(|&k| k >= seats) {
+        let per_model = if models.len() > 1 {
+            format!(" on each of {} models ({seats} in all)", models.len())
+        } else {
+            String::new()
+        };
         return Err(Error::usage(
             format!(
-                "--member {k} does not exist: {ensemble_name} has {} members",
+                "--member {k} does not exist: {ensemble_name} has {} members{per_model}",
                 options.members.len()
             ),
-            format!("give --member 0..={}", options.members.len() - 1),
+            format!("give --member 0..={}", seats - 1),
         ));
     }
-    Planner::check(&problem, &options)?;
+    Planner::check_models(&problem, &options, models.len())?;
     args.rerun.check()?;
     super::check_outputs(&[
         ("--out", args.out.as_deref()),
@@ -138,7 +158,7 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         ("--plan", args.plan.as_deref()),
         ("--rerun", args.rerun.file.as_deref()),
     ])?;
-    let mut planner = Planner::load(args.model.clone().unwrap_or_else(default_model))?;
+    let mut planner = Planner::load_all(&models)?;
     if let Some(b) = args.backend {
         planner = planner.with_backend(b)?;
     }
@@ -158,7 +178,13 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
                 log.replay(&mut trace);
                 None
             }
-            None => Some(planner.replay(&problem, chosen, outcome.max_steps, &mut trace)?),
+            None => Some(planner.replay(
+                &problem,
+                outcome.models[outcome.selected_run],
+                chosen,
+                outcome.max_steps,
+                &mut trace,
+            )?),
         };
         if again.is_some_and(|again| again.trajectory != selected.trajectory) {
             return Err(Error::Runtime {
@@ -176,8 +202,22 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
     }
     let instance = problem.instance();
     let solved = outcome.runs.iter().filter(|r| r.success).count();
+    let (on_models, of_model) = match planner.models().len() {
+        1 => (String::new(), String::new()),
+        n => (
+            format!(" on {n} models"),
+            format!(
+                ", model {}",
+                planner
+                    .models()
+                    .nth(outcome.models[outcome.selected_run])
+                    .map(|m| m.path().display().to_string())
+                    .unwrap_or_default()
+            ),
+        ),
+    };
     eprintln!(
-        "{}: {} agents, {} member(s) of {ensemble_name}, {solved} solved; selected member {} ({}): {} in {} steps (lower bound {}), sum of costs {} (lower bound {}); {:.2}s",
+        "{}: {} agents, {} member(s) of {ensemble_name}{on_models}, {solved} solved; selected member {} ({}{of_model}): {} in {} steps (lower bound {}), sum of costs {} (lower bound {}); {:.2}s",
         instance.name,
         instance.num_agents(),
         outcome.members.len(),

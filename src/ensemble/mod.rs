@@ -12,6 +12,10 @@
 //! - [`Backend::Ort`]: every member rolls out independently on its own ONNX Runtime session, in
 //!   parallel (the original engine, kept as a reference and for networks the native engine does
 //!   not support); always the full ensemble.
+//!
+//! An ensemble may span several models ([`Seat`]: which model runs which decision loop), e.g.
+//! one trained network exported with different conflict priorities. The selection is the same
+//! rule over all seats in order, so with one model it is exactly the reference's.
 
 pub mod config;
 pub mod member;
@@ -38,6 +42,24 @@ pub fn select(runs: &[MemberRun]) -> usize {
         .filter(|(_, r)| r.success)
         .min_by_key(|&(i, r)| (r.steps, i))
         .map_or(0, |(i, _)| i)
+}
+
+/// One member of an ensemble over one or more models: the model (an index into the model list
+/// the ensemble runs with) and the decision loop it drives.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Seat {
+    pub model: usize,
+    pub config: MemberConfig,
+}
+
+impl Seat {
+    /// Every member of `members` on every model, model-major: all of model 0's members first,
+    /// so that selection ties go to the first model (with one model: the reference's order).
+    pub fn all(models: usize, members: &[MemberConfig]) -> Vec<Seat> {
+        (0..models)
+            .flat_map(|model| members.iter().map(move |&config| Seat { model, config }))
+            .collect()
+    }
 }
 
 /// Which engine computes the network.
@@ -97,8 +119,8 @@ pub struct Profile {
     pub net: NetStats,
 }
 
-/// Runs every member and returns the runs in member order. Results do not depend on the thread
-/// count.
+/// Runs every member of one model and returns the runs in member order. Results do not depend
+/// on the thread count.
 pub fn run_all(
     instance: &Instance,
     fields: &GoalFields,
@@ -106,22 +128,35 @@ pub fn run_all(
     members: &[MemberConfig],
     options: &EnsembleOptions,
 ) -> Result<Vec<MemberRun>> {
-    run_all_profiled(instance, fields, sessions, members, options).map(|(r, _)| r)
+    let seats = Seat::all(1, members);
+    run_all_profiled(instance, fields, &[sessions], &seats, options).map(|(r, _)| r)
 }
 
-/// [`run_all`], also returning where the time went.
+/// Runs every seat (`seat.model` indexes `models`) and returns the runs in seat order, with
+/// where the time went. In lockstep the members of all models advance together, so the first
+/// success on any model stops every other member.
 pub fn run_all_profiled(
     instance: &Instance,
     fields: &GoalFields,
-    sessions: &SessionPool,
-    members: &[MemberConfig],
+    models: &[&SessionPool],
+    seats: &[Seat],
     options: &EnsembleOptions,
 ) -> Result<(Vec<MemberRun>, Profile)> {
+    if let Some(s) = seats.iter().find(|s| s.model >= models.len()) {
+        return Err(Error::usage(
+            format!(
+                "an ensemble seat names model {} but only {} model(s) are loaded",
+                s.model,
+                models.len()
+            ),
+            "build seats with Seat::all over the loaded models",
+        ));
+    }
     let started = Instant::now();
     let work = || -> Result<(Vec<MemberRun>, Profile)> {
         match options.backend {
-            Backend::Native => lockstep(instance, fields, sessions, members, options),
-            Backend::Ort => independent(instance, fields, sessions, members, options),
+            Backend::Native => lockstep(instance, fields, models, seats, options),
+            Backend::Ort => independent(instance, fields, models, seats, options),
         }
     };
     let mut out = with_threads(options.threads, work)?;
@@ -152,17 +187,21 @@ pub fn with_threads<T: Send>(
 fn lockstep(
     instance: &Instance,
     fields: &GoalFields,
-    sessions: &SessionPool,
-    members: &[MemberConfig],
+    models: &[&SessionPool],
+    seats: &[Seat],
     options: &EnsembleOptions,
 ) -> Result<(Vec<MemberRun>, Profile)> {
     let started = Instant::now();
     let deadline = options.time_limit.map(|d| started + d);
-    let mut eval = Evaluator::new(sessions.native()?);
-    let mut states: Vec<MemberState> = members
+    // One evaluator per model: shared work is only shared between members of the same weights.
+    let mut evals: Vec<Evaluator> = models
         .iter()
-        .map(|c| {
-            let mut s = MemberState::new(instance, fields, c, options.max_steps);
+        .map(|m| Ok(Evaluator::new(m.native()?)))
+        .collect::<Result<_>>()?;
+    let mut states: Vec<MemberState> = seats
+        .iter()
+        .map(|seat| {
+            let mut s = MemberState::new(instance, fields, &seat.config, options.max_steps);
             if options.log_steps {
                 s.keep_log();
             }
@@ -181,11 +220,12 @@ fn lockstep(
             break;
         }
         let t0 = Instant::now();
-        {
+        for (m, eval) in evals.iter_mut().enumerate() {
             let mut slots: Vec<Slot> = states
                 .iter_mut()
-                .filter(|s| s.live())
-                .map(|s| {
+                .zip(seats)
+                .filter(|(s, seat)| seat.model == m && s.live())
+                .map(|(s, _)| {
                     let (pos, occupancy, last_act, hidden, out) = s.batch_parts();
                     Slot {
                         pos,
@@ -196,7 +236,9 @@ fn lockstep(
                     }
                 })
                 .collect();
-            eval.step(&instance.grid, fields, &mut slots)?;
+            if !slots.is_empty() {
+                eval.step(&instance.grid, fields, &mut slots)?;
+            }
         }
         profile.network += t0.elapsed().as_secs_f64();
         states
@@ -224,7 +266,9 @@ fn lockstep(
         profile.step.resolution += t.resolution;
         profile.step.aep += t.aep;
     }
-    profile.net = eval.stats.clone();
+    for eval in &evals {
+        profile.net.add(&eval.stats);
+    }
     Ok((
         states.into_iter().map(MemberState::finish).collect(),
         profile,
@@ -234,18 +278,18 @@ fn lockstep(
 fn independent(
     instance: &Instance,
     fields: &GoalFields,
-    sessions: &SessionPool,
-    members: &[MemberConfig],
+    models: &[&SessionPool],
+    seats: &[Seat],
     options: &EnsembleOptions,
 ) -> Result<(Vec<MemberRun>, Profile)> {
     let started = Instant::now();
     let deadline = options.time_limit.map(|d| started + d);
-    let runs: Vec<(MemberRun, f64, f64)> = members
+    let runs: Vec<(MemberRun, f64, f64)> = seats
         .par_iter()
-        .map(|config| {
-            let mut session = sessions.get()?;
+        .map(|seat| {
+            let mut session = models[seat.model].get()?;
             let mut policy = session.policy();
-            let mut state = MemberState::new(instance, fields, config, options.max_steps);
+            let mut state = MemberState::new(instance, fields, &seat.config, options.max_steps);
             if options.log_steps {
                 state.keep_log();
             }

@@ -6,6 +6,7 @@ pub mod native;
 pub mod onnx;
 pub mod passes;
 pub mod runtime;
+pub mod set;
 
 use crate::error::Result;
 use crate::grid::{Action, Grid, Pos};

@@ -239,7 +239,7 @@ impl Fnv {
 /// inputs give different ids.
 pub fn recording_id(
     problem: &Problem,
-    model: Option<&Path>,
+    models: &[&Path],
     members: &[MemberConfig],
     max_steps: usize,
     recorded: &[usize],
@@ -254,7 +254,7 @@ pub fn recording_id(
     for p in i.starts.iter().chain(&i.goals) {
         h = h.num(p.row as u64).num(p.col as u64);
     }
-    if let Some(m) = model {
+    for m in models {
         h = h.str(
             &m.file_name()
                 .map(|f| f.to_string_lossy())
@@ -1141,9 +1141,10 @@ pub fn record_solve(
         .iter()
         .map(|&r| (indices[r], outcome.members[r]))
         .collect();
+    let models: Vec<&Path> = planner.models().map(|m| m.path()).collect();
     let id = recording_id(
         problem,
-        Some(planner.model().path()),
+        &models,
         &outcome.members,
         outcome.max_steps,
         &recorded.iter().map(|r| r.0).collect::<Vec<_>>(),
@@ -1162,6 +1163,7 @@ pub fn record_solve(
                 None => {
                     planner.replay(
                         problem,
+                        outcome.models[r],
                         &outcome.members[r],
                         outcome.max_steps,
                         &mut recorder,
@@ -1208,11 +1210,24 @@ fn summary_markdown(problem: &Problem, outcome: &Outcome) -> String {
         md.push_str(&format!(
             "| {} | {} | {} | {} | {} |\n",
             m.index,
-            m.config.name(),
+            if s.models.is_empty() {
+                m.config.name()
+            } else {
+                format!("{} (model {})", m.config.name(), m.model)
+            },
             if m.success { "yes" } else { "no" },
             m.episode_length,
             m.arrived
         ));
+    }
+    if !s.models.is_empty() {
+        let list: Vec<String> = s
+            .models
+            .iter()
+            .enumerate()
+            .map(|(k, m)| format!("{k}: `{m}`"))
+            .collect();
+        md.push_str(&format!("\nModels: {}.\n", list.join(", ")));
     }
     md.push_str(
         "\nColours: each agent has its own colour (its goal is the outlined cell of that colour); \
@@ -1271,11 +1286,11 @@ mod tests {
         )
         .unwrap();
         let m = [MemberConfig::PLAIN];
-        let a = recording_id(&p, None, &m, 10, &[0]);
-        assert_eq!(a, recording_id(&p, None, &m, 10, &[0]));
+        let a = recording_id(&p, &[], &m, 10, &[0]);
+        assert_eq!(a, recording_id(&p, &[], &m, 10, &[0]));
         assert!(a.starts_with("eph-tiny-"));
-        assert_ne!(a, recording_id(&p, None, &m, 11, &[0]));
+        assert_ne!(a, recording_id(&p, &[], &m, 11, &[0]));
         let q = p.with_starts(vec![Pos::new(1, 0), Pos::new(3, 3)]).unwrap();
-        assert_ne!(a, recording_id(&q, None, &m, 10, &[0]));
+        assert_ne!(a, recording_id(&q, &[], &m, 10, &[0]));
     }
 }

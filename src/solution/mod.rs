@@ -14,6 +14,8 @@ use crate::grid::Pos;
 #[derive(Clone, Debug, Serialize)]
 pub struct MemberSummary {
     pub index: usize,
+    /// The model it ran (an index into `Solution::models`; 0 with one model).
+    pub model: usize,
     pub config: MemberConfig,
     pub success: bool,
     pub episode_length: usize,
@@ -45,6 +47,9 @@ pub struct Solution {
     pub status: &'static str,
     /// Per agent, `[row, col]` at t = 0..=makespan.
     pub paths: Vec<Vec<[i32; 2]>>,
+    /// The model files, where the ensemble ran on several (empty with one model).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub models: Vec<String>,
     pub members: Vec<MemberSummary>,
 }
 
@@ -76,12 +81,14 @@ impl Solution {
                 .iter()
                 .map(|p| p.iter().map(|q| [q.row, q.col]).collect())
                 .collect(),
+            models: Vec::new(),
             members: runs
                 .iter()
                 .zip(members)
                 .enumerate()
                 .map(|(index, (r, c))| MemberSummary {
                     index,
+                    model: 0,
                     config: *c,
                     success: r.success,
                     episode_length: r.steps,

@@ -188,6 +188,25 @@ pub struct NetStats {
     pub seconds_comm: f64,
 }
 
+impl NetStats {
+    /// Adds another evaluator's counters (an ensemble over several models has one per model).
+    pub fn add(&mut self, o: &NetStats) {
+        macro_rules! sum {
+            ($($field:ident),*; $($array:ident),*) => {
+                $(self.$field += o.$field;)*
+                $(for (mine, theirs) in self.$array.iter_mut().zip(o.$array) {
+                    *mine += theirs;
+                })*
+            };
+        }
+        sum!(
+            member_steps, agents, agent_evaluations, passes, passes_unshared, comm_steps, seconds,
+            seconds_views, seconds_lookups, seconds_encoder, seconds_gru, seconds_comm;
+            lookups, computed, seconds_layers
+        );
+    }
+}
+
 /// One episode's slot in a batched step: its inputs, hidden state and output.
 pub struct Slot<'a> {
     pub pos: &'a [Pos],
