@@ -1,5 +1,5 @@
 //! Embedding eph: plan for a custom in-memory warehouse, then re-plan from where the robots are.
-//! Run with `cargo run --example embed` (uses the repository's models/eph.onnx).
+//! Run with `cargo run --example embed` (uses the repository's default, models/eph.models).
 use eph::planner::{Planner, Problem, SolveOptions};
 use eph::{Grid, Pos};
 
@@ -16,8 +16,11 @@ fn main() -> eph::Result<()> {
     let robots = at([(0, 0), (8, 0), (0, 21), (8, 21)]);
     let picks = at([(2, 6), (6, 6), (2, 15), (6, 15)]);
 
-    // Load the model once; a Problem keeps the per-goal data for every later solve.
-    let planner = Planner::load(concat!(env!("CARGO_MANIFEST_DIR"), "/models/eph.onnx"))?;
+    // Load the models once (the shipped list: one network, three conflict priorities; a single
+    // .onnx works the same with Planner::load); a Problem keeps the per-goal data for every
+    // later solve.
+    let list = concat!(env!("CARGO_MANIFEST_DIR"), "/models/eph.models");
+    let planner = Planner::load_all(&eph::network::set::model_files(&[list])?)?;
     let problem = Problem::from_grid("my-warehouse", grid, robots, picks)?;
     let options = SolveOptions::for_problem(&problem).max_steps(64);
     let outcome = planner.solve(&problem, &options)?;

@@ -1850,6 +1850,10 @@ fn an_ensemble_over_several_models_is_the_union_of_their_ensembles() {
     let single = [Planner::load(&a).unwrap(), Planner::load(&b).unwrap()];
     let both = Planner::load_all(&[&a, &b]).unwrap();
     let flipped = Planner::load_all(&[&b, &a]).unwrap();
+    let ort_both = Planner::load_all(&[&a, &b])
+        .unwrap()
+        .with_backend(eph::ensemble::Backend::Ort)
+        .unwrap();
     assert_eq!(both.models().len(), 2);
     for (scen, agents) in [
         ("maps/random-40-demo.scen", 24),
@@ -1906,12 +1910,16 @@ fn an_ensemble_over_several_models_is_the_union_of_their_ensembles() {
         let other = flipped.solve(&problem, &full).unwrap();
         assert_eq!(other.solution.makespan, union.solution.makespan, "{scen}");
         assert_eq!(other.solution.success, union.solution.success, "{scen}");
-        // A member of the second model alone, by its index over both.
+        // A member of the second model alone, by its index over both; ONNX Runtime agrees.
         let one = both
             .solve(&problem, &full.clone().only_member(m + 1))
             .unwrap();
         assert_eq!(one.models, vec![1]);
         assert_eq!(one.runs[0].trajectory, alone[1].runs[1].trajectory);
+        let ort = ort_both
+            .solve(&problem, &full.clone().only_member(m + 1))
+            .unwrap();
+        assert_eq!(ort.runs[0].trajectory, one.runs[0].trajectory, "{scen}");
     }
 }
 
