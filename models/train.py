@@ -517,7 +517,7 @@ def main(argv=None) -> int:
                          "1 = unweighted; 3 measured no better, see the model card)")
     ap.add_argument("--priority", metavar="SIGN,SCALE", help="use this conflict priority instead of choosing "
                                                            "one on validation instances (e.g. 1,1)")
-    ap.add_argument("--models", type=int, default=3, metavar="K",
+    ap.add_argument("--models", type=int, default=4, metavar="K",
                     help="export up to K priorities, chosen greedily on the validation instances, and list "
                          "them in the .models file beside --out (each one more ensemble per solve)")
     args = ap.parse_args(argv)

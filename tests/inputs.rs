@@ -1070,8 +1070,8 @@ fn invalid_flag_combinations_exit_2() {
             "the thread count must be at least 1",
         ),
         (
-            vec!["--scen", &sc, "--max-steps", "5", "--member", "45"],
-            "--member 45 does not exist: eph-structured has 15 members on each of 3 models (45 in all)",
+            vec!["--scen", &sc, "--max-steps", "5", "--member", "60"],
+            "--member 60 does not exist: eph-structured has 15 members on each of 4 models (60 in all)",
         ),
         (
             vec![
@@ -1160,7 +1160,7 @@ fn invalid_flag_combinations_exit_2() {
         ),
         (
             vec!["--scen", &sc, "--max-steps", "1000000000000"],
-            "2 agents and 45 member(s) needs up to 670552.3 GiB of trajectories, more than the limit of 8.0 GiB",
+            "2 agents and 60 member(s) needs up to 894069.7 GiB of trajectories, more than the limit of 8.0 GiB",
         ),
         // clap's own checks.
         (
@@ -1787,9 +1787,9 @@ fn solve_output_is_byte_identical_across_thread_counts_and_runs() {
         match &first {
             None => {
                 let v: serde_json::Value = serde_json::from_slice(&bytes[0]).unwrap();
-                // eph-random on each of the shipped list's three models.
-                assert_eq!(v["members"].as_array().unwrap().len(), 3 * 22);
-                assert_eq!(v["models"].as_array().unwrap().len(), 3);
+                // eph-random on each of the shipped list's four models.
+                assert_eq!(v["members"].as_array().unwrap().len(), 4 * 22);
+                assert_eq!(v["models"].as_array().unwrap().len(), 4);
                 first = Some(bytes);
             }
             Some(want) => {
