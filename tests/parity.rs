@@ -8,7 +8,7 @@ use std::sync::OnceLock;
 
 use eph::ensemble::{run_all, run_member, select, Backend, EnsembleOptions, Preset};
 use eph::instance::{Instance, Source};
-use eph::network::native::{NativeNet, NativePolicy};
+use eph::network::native::{NativeNet, NativePolicy, CACHE_BYTES};
 use eph::network::{OnnxModel, OnnxSession, Policy, SessionPool};
 use eph::observe::GoalFields;
 use eph::record::{StepObserver, StepRecord, StoppedRecord};
@@ -101,7 +101,8 @@ impl StepObserver for Recorder {
     }
 }
 
-fn check_instance(file: &str, backend: Backend) {
+/// `cache_budget`: the native engine's activation-cache budget (results must not depend on it).
+fn check_instance(file: &str, backend: Backend, cache_budget: usize) {
     let shared = shared();
     let golden: Value = serde_json::from_str(
         &std::fs::read_to_string(shared.join("golden").join(file)).expect("golden file"),
@@ -154,7 +155,9 @@ fn check_instance(file: &str, backend: Backend) {
         assert_eq!(config.reference_tuple(), want_tuple, "member {k} config");
         let mut rec = Recorder::default();
         let mut policy: Box<dyn Policy> = match backend {
-            Backend::Native => Box::new(NativePolicy::new(native(), &fields)),
+            Backend::Native => {
+                Box::new(NativePolicy::new(native(), &fields).with_cache_budget(cache_budget))
+            }
             Backend::Ort => Box::new(session.policy()),
         };
         let run = run_member(
@@ -299,16 +302,22 @@ fn check_instance(file: &str, backend: Backend) {
     );
 }
 
-/// Each golden instance with the native engine (the default) and with ONNX Runtime.
+/// Each golden instance with the native engine (the default), with the native engine keeping no
+/// activations between steps (cache budget 0: every step recomputed, the same numbers), and with
+/// ONNX Runtime.
 macro_rules! golden {
     ($($name:ident => $file:literal),+ $(,)?) => {
         mod native {
             use super::*;
-            $(#[test] fn $name() { check_instance($file, Backend::Native); })+
+            $(#[test] fn $name() { check_instance($file, Backend::Native, CACHE_BYTES); })+
+        }
+        mod native_no_cache {
+            use super::*;
+            $(#[test] fn $name() { check_instance($file, Backend::Native, 0); })+
         }
         mod ort {
             use super::*;
-            $(#[test] fn $name() { check_instance($file, Backend::Ort); })+
+            $(#[test] fn $name() { check_instance($file, Backend::Ort, CACHE_BYTES); })+
         }
     };
 }

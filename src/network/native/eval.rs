@@ -18,6 +18,12 @@ use crate::observe::{GoalFields, Occupancy, FOV, FOV_RADIUS};
 
 /// Steps between cache generations: an entry unused for this many steps may be dropped.
 const GENERATION_STEPS: u64 = 8;
+/// Default memory for the activation caches of one evaluator. A generation that outgrows half of
+/// it starts the next one early: with hundreds of agents in a crowded map (den312d at 256 agents,
+/// ~1000 passes per member-step) eight steps of patches took 9 GB per model and the shipped
+/// four-model list was killed for memory. Results are a pure function of their keys, so this
+/// changes only how much is recomputed, never a number.
+pub const CACHE_BYTES: usize = 1 << 30;
 const SELF: u8 = 255;
 /// Patches per matrix product: the gathered rows stay in the core's cache.
 const CHUNK: usize = 96;
@@ -143,6 +149,12 @@ impl Level {
         &self.cur_data[i as usize * self.width..(i as usize + 1) * self.width]
     }
 
+    /// Bytes held by the current generation (rows and map entries).
+    fn cur_bytes(&self) -> usize {
+        self.cur_data.len() * std::mem::size_of::<f32>()
+            + self.cur.len() * (std::mem::size_of::<Key>() + std::mem::size_of::<u32>())
+    }
+
     fn rotate(&mut self) {
         std::mem::swap(&mut self.cur, &mut self.old);
         std::mem::swap(&mut self.cur_data, &mut self.old_data);
@@ -236,6 +248,8 @@ pub struct Evaluator {
     /// a map; results do not depend on the split.
     shards: Vec<Shard>,
     step_count: u64,
+    /// See [`CACHE_BYTES`].
+    cache_budget: usize,
     pub stats: NetStats,
     // per-step scratch
     items: Vec<Item>,
@@ -328,6 +342,7 @@ impl Evaluator {
             shards,
             net,
             step_count: 0,
+            cache_budget: CACHE_BYTES,
             stats: NetStats::default(),
             items: Vec::new(),
             item_hidden: Vec::new(),
@@ -343,6 +358,13 @@ impl Evaluator {
             seen: Vec::new(),
             zeros: vec![0.0; g3],
         }
+    }
+
+    /// Caps the activation caches at about `bytes` (default [`CACHE_BYTES`]; 0 keeps only the
+    /// last step's). Outputs do not depend on it.
+    pub fn with_cache_budget(mut self, bytes: usize) -> Evaluator {
+        self.cache_budget = bytes;
+        self
     }
 
     pub fn net(&self) -> &Arc<NativeNet> {
@@ -640,7 +662,13 @@ impl Evaluator {
 
         self.stats.seconds_comm += t4.elapsed().as_secs_f64();
         self.step_count += 1;
-        if self.step_count.is_multiple_of(GENERATION_STEPS) {
+        let held: usize = self
+            .shards
+            .iter()
+            .flat_map(|s| s.levels.iter())
+            .map(Level::cur_bytes)
+            .sum();
+        if self.step_count.is_multiple_of(GENERATION_STEPS) || held > self.cache_budget / 2 {
             for l in self.shards.iter_mut().flat_map(|s| s.levels.iter_mut()) {
                 l.rotate();
             }
@@ -1019,6 +1047,12 @@ impl<'f> NativePolicy<'f> {
             fields,
             hidden: Vec::new(),
         }
+    }
+
+    /// See [`Evaluator::with_cache_budget`].
+    pub fn with_cache_budget(mut self, bytes: usize) -> NativePolicy<'f> {
+        self.eval = self.eval.with_cache_budget(bytes);
+        self
     }
 
     pub fn stats(&self) -> &NetStats {

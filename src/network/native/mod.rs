@@ -23,7 +23,7 @@ pub mod proto;
 
 mod eval;
 
-pub use eval::{Evaluator, NativePolicy, NetStats, Slot};
+pub use eval::{Evaluator, NativePolicy, NetStats, Slot, CACHE_BYTES};
 
 use gemm::Packed;
 
