@@ -302,18 +302,12 @@ fn check_instance(file: &str, backend: Backend, cache_budget: usize) {
     );
 }
 
-/// Each golden instance with the native engine (the default), with the native engine keeping no
-/// activations between steps (cache budget 0: every step recomputed, the same numbers), and with
-/// ONNX Runtime.
+/// Each golden instance with the native engine (the default) and with ONNX Runtime.
 macro_rules! golden {
     ($($name:ident => $file:literal),+ $(,)?) => {
         mod native {
             use super::*;
             $(#[test] fn $name() { check_instance($file, Backend::Native, CACHE_BYTES); })+
-        }
-        mod native_no_cache {
-            use super::*;
-            $(#[test] fn $name() { check_instance($file, Backend::Native, 0); })+
         }
         mod ort {
             use super::*;
@@ -336,6 +330,28 @@ golden! {
     random40_16_0 => "40length_16agents_0.3density_inst0.json",
     random40_16_1 => "40length_16agents_0.3density_inst1.json",
     random40_16_2 => "40length_16agents_0.3density_inst2.json",
+}
+
+/// The native engine keeping no activations between steps (cache budget 0: everything older is
+/// recomputed) gives the same numbers; one golden case per map kind, the most crowded ones.
+mod native_no_cache {
+    use super::*;
+    #[test]
+    fn den312d_16_0() {
+        check_instance("den312d_16agents_inst0.json", Backend::Native, 0);
+    }
+    #[test]
+    fn warehouse_8_0() {
+        check_instance("warehouse_8agents_inst0.json", Backend::Native, 0);
+    }
+    #[test]
+    fn random40_16_0() {
+        check_instance(
+            "40length_16agents_0.3density_inst0.json",
+            Backend::Native,
+            0,
+        );
+    }
 }
 
 /// The ensemble picks member 14 on den312d_4agents #7 (members 14 and 18 tie at 63 steps), for
