@@ -1923,6 +1923,76 @@ fn an_ensemble_over_several_models_is_the_union_of_their_ensembles() {
     }
 }
 
+/// The shipped list's models differ only in the state-value head, so the native engine runs them
+/// on one shared network (one cache, one set of weights). That is exact: every member of the list
+/// gives, step by step, the Q-values (every bit), communication and moves of its model alone.
+#[test]
+fn models_that_share_a_trunk_give_the_runs_of_each_model_alone() {
+    use eph::record::{StepObserver, StepRecord};
+    /// Per step: the bits of every Q-value, and the communication pairs.
+    type Step = (Vec<u32>, Vec<(u32, u32)>);
+    #[derive(Default)]
+    struct Bits(Vec<Step>);
+    impl StepObserver for Bits {
+        fn on_step(&mut self, s: &StepRecord<'_>) {
+            let q = s.q_values.iter().flatten().map(|v| v.to_bits()).collect();
+            self.0.push((q, s.comm_pairs.to_vec()));
+        }
+    }
+    let bits = |run: &eph::ensemble::MemberRun| {
+        let mut b = Bits::default();
+        run.log.as_ref().expect("logged").replay(&mut b);
+        b.0
+    };
+    let files = eph::network::set::model_files(&[repo("models/eph.models")]).unwrap();
+    let nets: Vec<_> = files
+        .iter()
+        .map(|f| {
+            let bytes = std::fs::read(f).unwrap();
+            eph::network::native::NativeNet::from_onnx(&bytes).unwrap()
+        })
+        .collect();
+    let refs: Vec<_> = nets.iter().collect();
+    let shared = eph::network::native::NativeNet::share_trunk(&refs).expect("one trunk");
+    assert_eq!(shared.state_heads(), files.len());
+    let fixture = std::fs::read(repo("tests/fixtures/random-eph-seed0.onnx")).unwrap();
+    let other = eph::network::native::NativeNet::from_onnx(&fixture).unwrap();
+    assert!(eph::network::native::NativeNet::share_trunk(&[&nets[0], &other]).is_none());
+
+    let list = Planner::load_all(&files).unwrap();
+    let alone: Vec<_> = files.iter().map(|f| Planner::load(f).unwrap()).collect();
+    let problem = Problem::load(&Source::Scen {
+        path: repo("maps/warehouse-demo.scen"),
+        agents: Some(24),
+        map: None,
+    })
+    .unwrap();
+    let opts = SolveOptions::for_problem(&problem)
+        .max_steps(48)
+        .full_ensemble(true)
+        .log_steps(true);
+    let m = opts.members.len();
+    let union = list.solve(&problem, &opts).unwrap();
+    assert_eq!(union.runs.len(), files.len() * m);
+    let mut distinct = std::collections::HashSet::new();
+    for (k, planner) in alone.iter().enumerate() {
+        let one = planner.solve(&problem, &opts).unwrap();
+        for (i, want) in one.runs.iter().enumerate() {
+            let got = &union.runs[k * m + i];
+            assert_eq!(
+                (got.success, got.steps, got.num_comm, &got.trajectory),
+                (want.success, want.steps, want.num_comm, &want.trajectory),
+                "model {k}, member {i}"
+            );
+            let want_bits = bits(want);
+            assert!(bits(got) == want_bits, "model {k}, member {i}: Q or comm");
+            distinct.insert(want_bits);
+        }
+    }
+    // The heads are really different: the models' members do not all compute the same.
+    assert!(distinct.len() > m, "the priorities gave the same runs");
+}
+
 /// A fleet manager shares one planner between threads, and moves problems between them.
 #[test]
 fn planner_and_problem_are_send_and_sync() {

@@ -15,11 +15,14 @@
 //!
 //! An ensemble may span several models ([`Seat`]: which model runs which decision loop), e.g.
 //! one trained network exported with different conflict priorities. The selection is the same
-//! rule over all seats in order, so with one model it is exactly the reference's.
+//! rule over all seats in order, so with one model it is exactly the reference's. In lockstep,
+//! models that differ only in the state-value head share one evaluator (bit-exact, see
+//! `NativeNet::share_trunk`).
 
 pub mod config;
 pub mod member;
 
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use rayon::prelude::*;
@@ -29,7 +32,7 @@ pub use member::{run_member, Cut, MemberRun, MemberState, Stopped};
 
 use crate::error::{Error, Result};
 use crate::instance::Instance;
-use crate::network::native::{Evaluator, NetStats, Slot};
+use crate::network::native::{Evaluator, NativeNet, NetStats, Slot, CACHE_BYTES};
 use crate::network::SessionPool;
 use crate::observe::GoalFields;
 use crate::record::NoObserver;
@@ -193,11 +196,7 @@ fn lockstep(
 ) -> Result<(Vec<MemberRun>, Profile)> {
     let started = Instant::now();
     let deadline = options.time_limit.map(|d| started + d);
-    // One evaluator per model: shared work is only shared between members of the same weights.
-    let mut evals: Vec<Evaluator> = models
-        .iter()
-        .map(|m| Ok(Evaluator::new(m.native()?)))
-        .collect::<Result<_>>()?;
+    let (mut evals, head_of) = evaluators(models)?;
     let mut states: Vec<MemberState> = seats
         .iter()
         .map(|seat| {
@@ -220,12 +219,12 @@ fn lockstep(
             break;
         }
         let t0 = Instant::now();
-        for (m, eval) in evals.iter_mut().enumerate() {
+        for (g, eval) in evals.iter_mut().enumerate() {
             let mut slots: Vec<Slot> = states
                 .iter_mut()
                 .zip(seats)
-                .filter(|(s, seat)| seat.model == m && s.live())
-                .map(|(s, _)| {
+                .filter(|(s, seat)| head_of[seat.model].0 == g && s.live())
+                .map(|(s, seat)| {
                     let (pos, occupancy, last_act, hidden, out) = s.batch_parts();
                     Slot {
                         pos,
@@ -233,6 +232,7 @@ fn lockstep(
                         last_act,
                         hidden,
                         out,
+                        head: head_of[seat.model].1,
                     }
                 })
                 .collect();
@@ -273,6 +273,46 @@ fn lockstep(
         states.into_iter().map(MemberState::finish).collect(),
         profile,
     ))
+}
+
+/// Where a model's members are evaluated: (evaluator, state head).
+type HeadOf = (usize, usize);
+
+/// One evaluator per group of models that differ only in the state-value head (one trained
+/// network exported with several conflict priorities, like the shipped list), and for each model
+/// its (evaluator, head). A group computes and caches its shared work once for all its models,
+/// with results bit for bit those of the models alone ([`NativeNet::share_trunk`]); its cache
+/// budget is the sum of its models'.
+fn evaluators(models: &[&SessionPool]) -> Result<(Vec<Evaluator>, Vec<HeadOf>)> {
+    let nets: Vec<Arc<NativeNet>> = models.iter().map(|m| m.native()).collect::<Result<_>>()?;
+    let mut groups: Vec<Vec<usize>> = Vec::new();
+    let mut head_of = Vec::with_capacity(nets.len());
+    for (k, net) in nets.iter().enumerate() {
+        match groups.iter().position(|g| nets[g[0]].same_trunk(net)) {
+            Some(g) => {
+                head_of.push((g, groups[g].len()));
+                groups[g].push(k);
+            }
+            None => {
+                head_of.push((groups.len(), 0));
+                groups.push(vec![k]);
+            }
+        }
+    }
+    let evals = groups
+        .iter()
+        .map(|g| {
+            let net = match g.as_slice() {
+                [k] => nets[*k].clone(),
+                _ => {
+                    let members: Vec<&NativeNet> = g.iter().map(|&k| &*nets[k]).collect();
+                    Arc::new(NativeNet::share_trunk(&members).expect("same trunk, checked above"))
+                }
+            };
+            Evaluator::new(net).with_cache_budget(CACHE_BYTES.saturating_mul(g.len()))
+        })
+        .collect();
+    Ok((evals, head_of))
 }
 
 fn independent(

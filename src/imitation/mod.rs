@@ -129,6 +129,7 @@ impl Recorder<'_> {
             last_act,
             hidden,
             out,
+            head: 0,
         }];
         eval.step(grid, self.fields, &mut slots)
     }

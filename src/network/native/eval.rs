@@ -227,6 +227,9 @@ pub struct Slot<'a> {
     /// `N × H`, updated in place.
     pub hidden: &'a mut Vec<f32>,
     pub out: &'a mut NetOutput,
+    /// Which state-value head gives this episode's Q (0 unless the network serves several
+    /// models, see [`NativeNet::share_trunk`]).
+    pub head: usize,
 }
 
 /// A distinct agent evaluation.
@@ -396,6 +399,16 @@ impl Evaluator {
         let net = self.net.clone();
         let hd = net.hidden;
         let g3 = 3 * hd;
+        let heads = net.states;
+        if let Some(slot) = slots.iter().find(|s| s.head >= heads) {
+            return Err(crate::error::Error::usage(
+                format!(
+                    "an episode asks for state head {} of a network with {heads}",
+                    slot.head
+                ),
+                "give each slot the head of its model in NativeNet::share_trunk's order",
+            ));
+        }
         self.items.clear();
         self.item_hidden.clear();
         self.item_of.clear();
@@ -588,11 +601,13 @@ impl Evaluator {
         let hn = net.head.n;
         self.pass_q.resize(passes * hn, 0.0);
         gemm_par(&self.pass_h, passes, &net.head, &mut self.pass_q);
+        // The greedy action of every pass under every head (`[pass][head]`): the heads' state
+        // values differ, so rounding can break a near-tie of two actions differently.
         self.pass_act.clear();
         self.pass_act.extend(
             self.pass_q
                 .chunks_exact(hn)
-                .map(|row| argmax(&dueling(row)) as u8),
+                .flat_map(|row| (0..heads).map(move |h| argmax(&dueling(row, h)) as u8)),
         );
 
         let t4 = Instant::now();
@@ -610,9 +625,10 @@ impl Evaluator {
                 let sp = it.first_pass;
                 slot.hidden[i * hd..(i + 1) * hd]
                     .copy_from_slice(&self.pass_h[sp * hd..(sp + 1) * hd]);
-                let q = dueling(&self.pass_q[sp * hn..(sp + 1) * hn]);
+                let q = dueling(&self.pass_q[sp * hn..(sp + 1) * hn], slot.head);
                 slot.out.q.push(q);
-                let self_act = self.pass_act[sp];
+                let act = |pass: usize| self.pass_act[pass * heads + slot.head];
+                let self_act = act(sp);
                 if it.passes > 1 {
                     // Passes in j order (the contract's row-major order), flagged where the
                     // greedy action changes.
@@ -620,7 +636,7 @@ impl Evaluator {
                     let p = it.pos;
                     for k in 1..it.passes {
                         let cell = self.pass_cell[sp + k];
-                        if self.pass_act[sp + k] != self_act {
+                        if act(sp + k) != self_act {
                             let (wr, wc) = (cell as i32 / FOV as i32, cell as i32 % FOV as i32);
                             let q = Pos::new(p.row - FOV_RADIUS + wr, p.col - FOV_RADIUS + wc);
                             let j = slot
@@ -652,7 +668,7 @@ impl Evaluator {
                 }
                 gemm(&rows, changed.len(), &net.head, &mut hq);
                 for (k, &t) in changed.iter().enumerate() {
-                    let q = dueling(&hq[k * hn..(k + 1) * hn]);
+                    let q = dueling(&hq[k * hn..(k + 1) * hn], slot.head);
                     slot.out.q[t as usize] = q;
                     slot.out.greedy[t as usize] = Action::from_index(argmax(&q));
                 }
@@ -866,15 +882,16 @@ impl Shard {
     }
 }
 
-/// The dueling head: `q = (state + adv) − mean(adv)` from `[adv | state]`.
+/// The dueling head: `q = (state + adv) − mean(adv)` from `[adv | state_0 | …]`, with state
+/// value `head`.
 #[inline]
-fn dueling(row: &[f32]) -> QValues {
+fn dueling(row: &[f32], head: usize) -> QValues {
     let mut sum = 0f32;
     for &a in &row[..ACTIONS] {
         sum += a;
     }
     let mean = sum / ACTIONS as f32;
-    let s = row[ACTIONS];
+    let s = row[ACTIONS + head];
     std::array::from_fn(|a| (s + row[a]) - mean)
 }
 
@@ -1074,6 +1091,7 @@ impl Policy for NativePolicy<'_> {
             last_act: input.last_act,
             hidden: &mut self.hidden,
             out,
+            head: 0,
         }];
         self.eval.step(input.grid, self.fields, &mut slots)
     }

@@ -64,6 +64,31 @@ impl Packed {
     fn panels(&self) -> usize {
         self.n.div_ceil(NR)
     }
+
+    /// Element `(k, j)` of the matrix.
+    pub fn get(&self, kk: usize, j: usize) -> f32 {
+        assert!(kk < self.k && j < self.n);
+        self.data[((j / NR) * self.k + kk) * NR + j % NR]
+    }
+
+    /// The bias of column `j`.
+    pub fn bias_of(&self, j: usize) -> f32 {
+        assert!(j < self.n);
+        self.bias[j]
+    }
+
+    /// Same shape and the same bits in every weight and bias.
+    pub fn same_bits(&self, other: &Packed) -> bool {
+        self.k == other.k
+            && self.n == other.n
+            && same_bits(&self.data, &other.data)
+            && same_bits(&self.bias, &other.bias)
+    }
+}
+
+/// Bit-for-bit equality (unlike `==` on floats: NaN equals itself, -0 differs from +0).
+pub fn same_bits(a: &[f32], b: &[f32]) -> bool {
+    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
 }
 
 #[derive(Clone, Copy, PartialEq, Eq)]

@@ -9,7 +9,9 @@
 //! product per layer. A leave-one-out pass therefore recomputes only the patches containing the
 //! erased agent, an agent that stands still reuses its last step's encoder, and members whose
 //! agents see the same thing share the work. Whole agents are shared too: two members' agents
-//! with the same (position, view, last action, hidden state) get one GRU/head evaluation.
+//! with the same (position, view, last action, hidden state) get one GRU/head evaluation. Models
+//! that differ only in the state-value head (the shipped list) run as one network with a state
+//! column per model ([`NativeNet::share_trunk`]), so all of that is shared between them as well.
 //!
 //! Exactness: every number is a pure function of its key. The matrix product accumulates each
 //! element in a fixed order (see [`gemm`]), element-wise functions use plain IEEE operations
@@ -25,12 +27,12 @@ mod eval;
 
 pub use eval::{Evaluator, NativePolicy, NetStats, Slot, CACHE_BYTES};
 
-use gemm::Packed;
+use gemm::{same_bits, Packed};
 
 use crate::error::{Error, Result};
 
 /// One communication layer's weights.
-#[derive(Debug)]
+#[derive(Clone, Debug)]
 pub(crate) struct CommLayer {
     norm1: (Vec<f32>, Vec<f32>),
     query: Packed,
@@ -44,6 +46,39 @@ pub(crate) struct CommLayer {
     ff2: Packed,
     gru2: (Packed, Packed),
     sqrt_dh: f32,
+}
+
+impl CommLayer {
+    fn same_bits(&self, o: &CommLayer) -> bool {
+        let CommLayer {
+            norm1,
+            query,
+            kv,
+            table,
+            head_agg,
+            gru1,
+            norm2,
+            ff0,
+            ff2,
+            gru2,
+            sqrt_dh,
+        } = self;
+        same_bits(&norm1.0, &o.norm1.0)
+            && same_bits(&norm1.1, &o.norm1.1)
+            && query.same_bits(&o.query)
+            && kv.same_bits(&o.kv)
+            && same_bits(table, &o.table)
+            && head_agg.same_bits(&o.head_agg)
+            && gru1.0.same_bits(&o.gru1.0)
+            && gru1.1.same_bits(&o.gru1.1)
+            && same_bits(&norm2.0, &o.norm2.0)
+            && same_bits(&norm2.1, &o.norm2.1)
+            && ff0.same_bits(&o.ff0)
+            && ff2.same_bits(&o.ff2)
+            && gru2.0.same_bits(&o.gru2.0)
+            && gru2.1.same_bits(&o.gru2.1)
+            && sqrt_dh.to_bits() == o.sqrt_dh.to_bits()
+    }
 }
 
 /// The weights, repacked for the native engine. Cheap to share (`Arc`).
@@ -60,8 +95,10 @@ pub struct NativeNet {
     /// `W_ih`'s last-action columns: `[action][3H]`.
     rec_act: Vec<f32>,
     rec_hh: Packed,
-    /// `[adv (A) | state]` on the hidden state.
+    /// `[adv (A) | state_0 | … | state_{S−1}]` on the hidden state: one state-value column per
+    /// model of a shared trunk ([`NativeNet::share_trunk`]), one for a model read from ONNX.
     head: Packed,
+    states: usize,
     comm: [CommLayer; 2],
     hidden: usize,
     msg: usize,
@@ -73,6 +110,96 @@ const ACTIONS: usize = 5;
 impl NativeNet {
     pub fn hidden_size(&self) -> usize {
         self.hidden
+    }
+
+    /// State-value heads: the models this network evaluates at once (`Slot::head` below it).
+    pub fn state_heads(&self) -> usize {
+        self.states
+    }
+
+    /// One network for models that differ only in the state-value head (the shipped list: one
+    /// trained network exported with several conflict priorities), or None if any other weight
+    /// differs in any bit. Head `m` of the result computes exactly what `nets[m]` computes: every
+    /// other weight is the same, and each output column of the matrix product is its bias plus
+    /// products in a fixed order whatever the other columns are ([`gemm`]), so the extra state
+    /// columns leave the advantage and each other's bits alone. What the models share (encoder,
+    /// GRU, communication, advantage) is then computed and cached once for all of them.
+    pub fn share_trunk(nets: &[&NativeNet]) -> Option<NativeNet> {
+        let (first, rest) = nets.split_first()?;
+        if !rest.iter().all(|n| first.same_trunk(n)) {
+            return None;
+        }
+        let hd = first.hidden;
+        let cols: Vec<(&NativeNet, usize)> = nets
+            .iter()
+            .flat_map(|n| (0..n.states).map(move |s| (*n, ACTIONS + s)))
+            .collect();
+        let mut bias: Vec<f32> = (0..ACTIONS).map(|j| first.head.bias_of(j)).collect();
+        bias.extend(cols.iter().map(|&(n, j)| n.head.bias_of(j)));
+        let head = Packed::from_fn(
+            hd,
+            ACTIONS + cols.len(),
+            |kk, j| {
+                if j < ACTIONS {
+                    first.head.get(kk, j)
+                } else {
+                    let (n, c) = cols[j - ACTIONS];
+                    n.head.get(kk, c)
+                }
+            },
+            Some(&bias),
+        );
+        Some(NativeNet {
+            enc: first.enc.clone(),
+            enc_width: first.enc_width.clone(),
+            enc0_kn: first.enc0_kn.clone(),
+            enc0_bias: first.enc0_bias.clone(),
+            rec_ih: first.rec_ih.clone(),
+            rec_act: first.rec_act.clone(),
+            rec_hh: first.rec_hh.clone(),
+            head,
+            states: cols.len(),
+            comm: first.comm.clone(),
+            hidden: first.hidden,
+            msg: first.msg,
+            heads: first.heads,
+        })
+    }
+
+    /// Every weight but the state-value columns equal in every bit. (Destructured, so that a new
+    /// field cannot be left out of the comparison.)
+    pub fn same_trunk(&self, o: &NativeNet) -> bool {
+        let NativeNet {
+            hidden,
+            msg,
+            heads,
+            states: _,
+            head,
+            enc,
+            enc_width,
+            enc0_kn,
+            enc0_bias,
+            rec_hh,
+            rec_ih,
+            rec_act,
+            comm,
+        } = self;
+        let adv_same = (0..ACTIONS).all(|j| {
+            head.bias_of(j).to_bits() == o.head.bias_of(j).to_bits()
+                && (0..head.k).all(|kk| head.get(kk, j).to_bits() == o.head.get(kk, j).to_bits())
+        });
+        (*hidden, *msg, *heads) == (o.hidden, o.msg, o.heads)
+            && head.k == o.head.k
+            && adv_same
+            && enc.len() == o.enc.len()
+            && enc.iter().zip(&o.enc).all(|(a, b)| a.same_bits(b))
+            && *enc_width == o.enc_width
+            && same_bits(enc0_kn, &o.enc0_kn)
+            && same_bits(enc0_bias, &o.enc0_bias)
+            && rec_ih.same_bits(&o.rec_ih)
+            && same_bits(rec_act, &o.rec_act)
+            && rec_hh.same_bits(&o.rec_hh)
+            && comm.iter().zip(&o.comm).all(|(a, b)| a.same_bits(b))
     }
 
     /// Reads the weights from an ONNX model of the eph contract (its initializers, by the names
@@ -238,6 +365,7 @@ impl NativeNet {
             rec_act,
             rec_hh,
             head,
+            states: 1,
             comm: [layer("req")?, layer("rep")?],
             hidden: hd,
             msg,
