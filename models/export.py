@@ -106,8 +106,10 @@ def main(argv=None) -> int:
     ap.add_argument("--state-scale", type=float, default=1.0, metavar="F",
                     help="multiply the state-value head by F (another conflict priority of the same network)")
     args = ap.parse_args(argv)
-    if not (np.isfinite(args.state_scale) and args.state_scale != 0):
-        print(f"error: --state-scale {args.state_scale}: give a finite, non-zero factor", file=sys.stderr)
+    # 0 is allowed: it zeroes the state head (priority 0, advantage only, which train.py's set
+    # choice may pick as a variant).
+    if not np.isfinite(args.state_scale):
+        print(f"error: --state-scale {args.state_scale}: give a finite factor", file=sys.stderr)
         return 2
 
     import torch

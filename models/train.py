@@ -338,10 +338,12 @@ def validation_set(work: str, families) -> str:
     return root
 
 
-def bench(model: str, glob: str, agents: int, threads: int, out: str) -> dict:
+def bench(model: str, glob: str, agents: int, threads: int, out: str, per_model: bool = False) -> dict:
     # Generated maps have no reference step cap: use the paper's 256.
     cmd = [engine(), "bench", "--scen-glob", glob, "--agents", str(agents), "--model", model,
            "--threads", str(threads), "--max-steps", "256", "--out", out]
+    if per_model:
+        cmd.append("--per-model")
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"error: {' '.join(cmd)} failed ({r.returncode}):\n{r.stderr}")
@@ -355,25 +357,36 @@ def select_priority(net, work: str, args, log):
     over all families. Why that order: at 48 agents almost every priority solves the light families,
     so with a plain mean the choice came down to one random 40x40 instance, and on three of four
     sets of weights it picked a priority that solves 8 to 44 points fewer warehouse scen files at
-    128 agents than -1x1 on the same weights (model card, "The priority choice")."""
+    128 agents than -1x1 on the same weights (model card, "The priority choice").
+
+    All priorities run as one ensemble per family with `--per-model`: the engine computes the
+    shared network once for all of them and reports each priority's own results, exactly those
+    of a run of that priority alone."""
     families = validation_families(args)
     val = validation_set(work, families)
     light = [n for n, *_ in families if n != CONGESTED]
     best = None
     results = []
     outcomes = {}
+    models = []
     for sign, scale in PRIORITY_GRID:
-        model = os.path.join(work, f"priority{sign:+.0f}x{scale:g}.onnx")
-        write_onnx(net, model, {"eph.contract_version": "1"}, sign, scale)
+        models.append(os.path.join(work, f"priority{sign:+.0f}x{scale:g}.onnx"))
+        write_onnx(net, models[-1], {"eph.contract_version": "1"}, sign, scale)
+    per = {}
+    for name, _, agents, _ in families:
+        st = bench(",".join(models), os.path.join(val, f"{name}-*.scen"), agents, args.threads,
+                   os.path.join(work, f"val-{name}.json"), per_model=True)
+        per[name] = st
+    for k, (sign, scale) in enumerate(PRIORITY_GRID):
         row = {"sign": sign, "scale": scale}
         for name, _, agents, _ in families:
-            st = bench(model, os.path.join(val, f"{name}-*.scen"), agents, args.threads,
-                       os.path.join(work, f"val-{name}-{sign:+.0f}x{scale:g}.json"))
-            row[name] = {"agents": agents, "instances": st["instances"], "success_rate": st["success_rate"],
-                         "mean_episode_length": st["mean_episode_length"],
-                         "el_over_lb": st["mean_el_over_lower_bound"]}
-            outcomes[(sign, scale), name] = [(r["success"], r["episode_length"], r["makespan_lower_bound"])
-                                             for r in st["results"]]
+            st = per[name]
+            own = st["per_model"][k]
+            row[name] = {"agents": agents, "instances": st["instances"], "success_rate": own["success_rate"],
+                         "mean_episode_length": own["mean_episode_length"],
+                         "el_over_lb": own["mean_el_over_lower_bound"]}
+            outcomes[(sign, scale), name] = [(r["per_model"][k]["success"], r["per_model"][k]["episode_length"],
+                                              r["makespan_lower_bound"]) for r in st["results"]]
         row["light_success_rate"] = sum(row[n]["success_rate"] for n in light) / len(light)
         row["el_over_lb"] = sum(row[n]["el_over_lb"] for n, *_ in families) / len(families)
         log(f"  priority sign {sign:+.0f} scale {scale:g}: {CONGESTED} {row[CONGESTED]['success_rate']:.3f}, "

@@ -198,6 +198,10 @@ pub struct SolveOptions {
     /// Run every member to its own end instead of stopping the others once the selection is
     /// decided (only changes the non-selected members' reported numbers).
     pub full_ensemble: bool,
+    /// With several models, stop each model's members at its own first success rather than at
+    /// everyone's, so that [`Outcome::model_selection`] knows every model's own result (the
+    /// union's is the same). Costs about what the models alone would.
+    pub per_model: bool,
     /// Return the best result found so far when this much time has passed (status "time limit").
     pub time_limit: Option<Duration>,
     /// Keep every member's steps in [`Outcome::runs`] (`MemberRun::log`), so that traces and
@@ -223,6 +227,7 @@ impl SolveOptions {
             max_steps: None,
             threads: None,
             full_ensemble: false,
+            per_model: false,
             time_limit: None,
             log_steps: false,
         }
@@ -248,6 +253,12 @@ impl SolveOptions {
 
     pub fn full_ensemble(mut self, full: bool) -> SolveOptions {
         self.full_ensemble = full;
+        self
+    }
+
+    /// See [`SolveOptions::per_model`].
+    pub fn per_model(mut self, per_model: bool) -> SolveOptions {
+        self.per_model = per_model;
         self
     }
 
@@ -294,6 +305,23 @@ pub struct Outcome {
     pub profile: Profile,
     /// The time limit cut at least one member.
     pub time_limited: bool,
+}
+
+impl Outcome {
+    /// What model `model` alone would have selected: the position in [`Outcome::runs`] of its
+    /// successful member with the fewest steps (ties to the lowest index), or None if none of
+    /// its members succeeded. Exact where that model's members ran until its own selection was
+    /// decided: always with one model, with [`SolveOptions::per_model`] or
+    /// [`SolveOptions::full_ensemble`]; otherwise the early stop may have cut them (None).
+    pub fn model_selection(&self, model: usize) -> Option<usize> {
+        self.runs
+            .iter()
+            .zip(&self.models)
+            .enumerate()
+            .filter(|&(_, (r, &m))| m == model && r.success)
+            .min_by_key(|&(k, (r, _))| (r.steps, k))
+            .map(|(k, _)| k)
+    }
 }
 
 /// Loaded models and their reusable ONNX Runtime sessions. `Send + Sync`: share one planner
@@ -491,6 +519,7 @@ impl Planner {
                 max_steps,
                 threads: options.threads,
                 full: options.full_ensemble,
+                per_model: options.per_model,
                 time_limit: options.time_limit,
                 backend: self.backend,
                 log_steps: options.log_steps && log_bytes <= MAX_LOG_BYTES,

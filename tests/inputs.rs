@@ -1906,6 +1906,30 @@ fn an_ensemble_over_several_models_is_the_union_of_their_ensembles() {
             .unwrap();
         assert_eq!(fast.solution.selected_member, chosen, "{scen}");
         assert_eq!(fast.solution.paths, union.solution.paths, "{scen}");
+        // Early stop per model: the same union result, and each model's own selection, which
+        // the full ensemble knows as well.
+        let per = both
+            .solve(&problem, &full.clone().full_ensemble(false).per_model(true))
+            .unwrap();
+        assert_eq!(per.solution.selected_member, chosen, "{scen}");
+        assert_eq!(per.solution.paths, union.solution.paths, "{scen}");
+        for (k, a) in alone.iter().enumerate() {
+            let want = a
+                .solution
+                .success
+                .then(|| (a.solution.makespan, &a.runs[a.selected_run].trajectory));
+            for o in [&per, &union] {
+                let got = o
+                    .model_selection(k)
+                    .map(|r| (o.runs[r].steps, &o.runs[r].trajectory));
+                assert_eq!(got, want, "{scen}: model {k}");
+            }
+        }
+        assert!(
+            per.runs.iter().map(|r| r.steps).sum::<usize>()
+                <= union.runs.iter().map(|r| r.steps).sum::<usize>(),
+            "{scen}: per-model early stop runs no more than the full ensemble"
+        );
         // The order of the models only decides ties.
         let other = flipped.solve(&problem, &full).unwrap();
         assert_eq!(other.solution.makespan, union.solution.makespan, "{scen}");

@@ -39,6 +39,27 @@ pub struct InstanceResult {
     /// The native engine's counters and time split (native engine only).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub network_profile: Option<crate::network::native::NetStats>,
+    /// Each model's own result, where it is known exactly (several models, run with
+    /// `per_model` or the full ensemble; see `Outcome::model_selection`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub per_model: Option<Vec<ModelResult>>,
+}
+
+/// What one model of a multi-model ensemble alone gives on an instance.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct ModelResult {
+    pub success: bool,
+    /// Makespan of the model's own selection; the cap for failures.
+    pub episode_length: usize,
+}
+
+/// A setting's numbers for one model of a multi-model ensemble, alone.
+#[derive(Clone, Debug, Serialize)]
+pub struct ModelSummary {
+    pub model: usize,
+    pub success_rate: f64,
+    pub mean_episode_length: f64,
+    pub mean_el_over_lower_bound: f64,
 }
 
 /// A setting's summary (the JSON `settings` entries).
@@ -70,6 +91,9 @@ pub struct SettingSummary {
     /// Strategy time (A*, resolution, AEP, bookkeeping, summed over members) / wall time.
     pub strategy_share: f64,
     pub time_limited: usize,
+    /// Each model alone, where every instance has [`InstanceResult::per_model`].
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub per_model: Option<Vec<ModelSummary>>,
     pub results: Vec<InstanceResult>,
 }
 
@@ -87,6 +111,21 @@ pub fn run_instance(
     let n = problem.instance().num_agents();
     let member_steps: u64 = out.runs.iter().map(|r| r.steps as u64).sum();
     let net = &out.profile.net;
+    let models = planner.models().len();
+    let per_model = (models > 1 && (options.per_model || options.full_ensemble)).then(|| {
+        (0..models)
+            .map(|m| match out.model_selection(m) {
+                Some(k) => ModelResult {
+                    success: true,
+                    episode_length: out.runs[k].steps,
+                },
+                None => ModelResult {
+                    success: false,
+                    episode_length: out.max_steps,
+                },
+            })
+            .collect()
+    });
     Ok(InstanceResult {
         name: problem.instance().name.clone(),
         agents: n,
@@ -109,6 +148,7 @@ pub fn run_instance(
         shared_agent_fraction: (net.agents > 0)
             .then(|| net.agent_evaluations as f64 / net.agents as f64),
         network_profile: (net.member_steps > 0).then(|| net.clone()),
+        per_model,
     })
 }
 
@@ -186,8 +226,29 @@ pub fn summarise(
         network_share: div(results.iter().map(|r| r.network_seconds).sum()),
         strategy_share: div(results.iter().map(|r| r.strategy_seconds).sum()),
         time_limited: results.iter().filter(|r| r.time_limited).count(),
+        per_model: per_model_summary(&results),
         results,
     }
+}
+
+fn per_model_summary(results: &[InstanceResult]) -> Option<Vec<ModelSummary>> {
+    let rows: Vec<&[ModelResult]> = results
+        .iter()
+        .map(|r| r.per_model.as_deref())
+        .collect::<Option<_>>()?;
+    let models = rows.first()?.len();
+    Some(
+        (0..models)
+            .map(|m| ModelSummary {
+                model: m,
+                success_rate: mean(rows.iter().map(|r| r[m].success as u8 as f64)),
+                mean_episode_length: mean(rows.iter().map(|r| r[m].episode_length as f64)),
+                mean_el_over_lower_bound: mean(results.iter().zip(&rows).map(|(x, r)| {
+                    r[m].episode_length as f64 / (x.makespan_lower_bound.max(1)) as f64
+                })),
+            })
+            .collect(),
+    )
 }
 
 /// The EPH paper's structured-map results (Table II), as listed in

@@ -58,6 +58,11 @@ pub struct BenchArgs {
     #[arg(long)]
     pub full_ensemble: bool,
 
+    /// With several models: stop each model's members at its own first success, and report
+    /// each model's own results too (`per_model` in the JSON). Same union results.
+    #[arg(long)]
+    pub per_model: bool,
+
     /// Per-instance time limit in seconds.
     #[arg(long, value_name = "SECONDS")]
     pub time_limit: Option<f64>,
@@ -257,6 +262,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 max_steps: args.max_steps,
                 threads: args.threads,
                 full_ensemble: args.full_ensemble,
+                per_model: args.per_model,
                 time_limit,
                 log_steps: false,
             };
@@ -381,5 +387,17 @@ fn print_table(summaries: &[SettingSummary], paper: bool) {
             s.strategy_share * 100.0,
             p
         );
+        for m in s.per_model.iter().flatten() {
+            println!(
+                "  {:<32} {:>5} {:>5.0}% {:>7.2} {:>9} {:>7} {:>6.2}",
+                format!("model {} alone", m.model),
+                s.instances,
+                m.success_rate * 100.0,
+                m.mean_episode_length,
+                "-",
+                "-",
+                m.mean_el_over_lower_bound
+            );
+        }
     }
 }

@@ -129,6 +129,7 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         max_steps: args.max_steps,
         threads: args.threads,
         full_ensemble: args.full_ensemble,
+        per_model: false,
         time_limit: time_limit(args.time_limit)?,
         // Recordings and traces read the members' steps from the solve itself (no replay).
         log_steps: args.rerun.wanted() || args.trace.is_some(),

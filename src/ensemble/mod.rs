@@ -85,6 +85,10 @@ pub struct EnsembleOptions {
     pub threads: Option<usize>,
     /// Run every member to its own end (no lockstep early stop).
     pub full: bool,
+    /// Early stop per model: a model's members stop at that model's own first success, not at
+    /// everyone's, so each model's own selection is known as well as the union's (same union
+    /// result; costs about what each model alone would). Ignored with `full`.
+    pub per_model: bool,
     /// Stop all members when this much time has passed (members then carry [`Cut::TimeLimit`]).
     pub time_limit: Option<Duration>,
     pub backend: Backend,
@@ -99,6 +103,7 @@ impl EnsembleOptions {
             max_steps,
             threads: None,
             full: false,
+            per_model: false,
             time_limit: None,
             backend: Backend::Native,
             log_steps: false,
@@ -246,15 +251,27 @@ fn lockstep(
             .filter(|s| s.live())
             .for_each(|s| s.advance(&mut NoObserver));
         if !options.full {
-            // Anyone who succeeded did so at this step (else the loop had ended earlier).
-            if let Some(winner) = states.iter().position(MemberState::succeeded) {
+            // Anyone who succeeded did so at this step (else the loop had ended earlier, or,
+            // per model, that model's members had stopped).
+            let decide = |states: &mut [MemberState], model: Option<usize>| {
+                let of = |k: usize| model.is_none_or(|m| seats[k].model == m);
+                let winner = (0..states.len()).find(|&k| of(k) && states[k].succeeded())?;
                 let t = states[winner].steps();
-                for s in states.iter_mut().filter(|s| s.live()) {
-                    s.cut(Cut::NotNeeded {
-                        decided_at: t,
-                        by_member: winner,
-                    });
+                for (k, s) in states.iter_mut().enumerate() {
+                    if of(k) && s.live() {
+                        s.cut(Cut::NotNeeded {
+                            decided_at: t,
+                            by_member: winner,
+                        });
+                    }
                 }
+                Some(())
+            };
+            if options.per_model {
+                for m in 0..models.len() {
+                    decide(&mut states, Some(m));
+                }
+            } else if decide(&mut states, None).is_some() {
                 break;
             }
         }
