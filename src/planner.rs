@@ -42,8 +42,8 @@ use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use crate::ensemble::{
-    run_all_profiled, run_member, select, Backend, Cut, EnsembleOptions, MemberConfig, MemberRun,
-    Preset, Profile, Seat,
+    best_success, run_all_profiled, run_member, select, Backend, Cut, EnsembleOptions,
+    MemberConfig, MemberRun, Preset, Profile, Seat,
 };
 use crate::error::{Error, Result};
 use crate::grid::{Grid, Pos};
@@ -314,13 +314,12 @@ impl Outcome {
     /// decided: always with one model, with [`SolveOptions::per_model`] or
     /// [`SolveOptions::full_ensemble`]; otherwise the early stop may have cut them (None).
     pub fn model_selection(&self, model: usize) -> Option<usize> {
-        self.runs
-            .iter()
-            .zip(&self.models)
-            .enumerate()
-            .filter(|&(_, (r, &m))| m == model && r.success)
-            .min_by_key(|&(k, (r, _))| (r.steps, k))
-            .map(|(k, _)| k)
+        best_success(
+            self.runs
+                .iter()
+                .enumerate()
+                .filter(|&(k, _)| self.models[k] == model),
+        )
     }
 }
 

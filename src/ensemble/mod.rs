@@ -40,11 +40,15 @@ use crate::record::NoObserver;
 /// The reference's choice: the successful member with the fewest steps, ties to the lowest index;
 /// member 0 when none succeeded (quirk Q9).
 pub fn select(runs: &[MemberRun]) -> usize {
-    runs.iter()
-        .enumerate()
-        .filter(|(_, r)| r.success)
+    best_success(runs.iter().enumerate()).unwrap_or(0)
+}
+
+/// The reference's rule over some of the runs, given as (index, run): the successful one with
+/// the fewest steps, ties to the lowest index; None if none succeeded.
+pub fn best_success<'a>(runs: impl Iterator<Item = (usize, &'a MemberRun)>) -> Option<usize> {
+    runs.filter(|(_, r)| r.success)
         .min_by_key(|&(i, r)| (r.steps, i))
-        .map_or(0, |(i, _)| i)
+        .map(|(i, _)| i)
 }
 
 /// One member of an ensemble over one or more models: the model (an index into the model list
@@ -268,8 +272,11 @@ fn lockstep(
                 Some(())
             };
             if options.per_model {
+                // Only models still running can have been decided at this step.
                 for m in 0..models.len() {
-                    decide(&mut states, Some(m));
+                    if (0..states.len()).any(|k| seats[k].model == m && states[k].live()) {
+                        decide(&mut states, Some(m));
+                    }
                 }
             } else if decide(&mut states, None).is_some() {
                 break;
@@ -323,7 +330,8 @@ fn evaluators(models: &[&SessionPool]) -> Result<(Vec<Evaluator>, Vec<HeadOf>)> 
                 [k] => nets[*k].clone(),
                 _ => {
                     let members: Vec<&NativeNet> = g.iter().map(|&k| &*nets[k]).collect();
-                    Arc::new(NativeNet::share_trunk(&members).expect("same trunk, checked above"))
+                    // Grouped by `same_trunk` above, so no second comparison.
+                    Arc::new(NativeNet::merge_heads(&members))
                 }
             };
             Evaluator::new(net).with_cache_budget(CACHE_BYTES.saturating_mul(g.len()))

@@ -126,9 +126,14 @@ impl NativeNet {
     /// GRU, communication, advantage) is then computed and cached once for all of them.
     pub fn share_trunk(nets: &[&NativeNet]) -> Option<NativeNet> {
         let (first, rest) = nets.split_first()?;
-        if !rest.iter().all(|n| first.same_trunk(n)) {
-            return None;
-        }
+        rest.iter()
+            .all(|n| first.same_trunk(n))
+            .then(|| NativeNet::merge_heads(nets))
+    }
+
+    /// [`NativeNet::share_trunk`] for nets already known to share a trunk (not checked again).
+    pub(crate) fn merge_heads(nets: &[&NativeNet]) -> NativeNet {
+        let first = nets[0];
         let hd = first.hidden;
         let cols: Vec<(&NativeNet, usize)> = nets
             .iter()
@@ -149,7 +154,7 @@ impl NativeNet {
             },
             Some(&bias),
         );
-        Some(NativeNet {
+        NativeNet {
             enc: first.enc.clone(),
             enc_width: first.enc_width.clone(),
             enc0_kn: first.enc0_kn.clone(),
@@ -163,7 +168,7 @@ impl NativeNet {
             hidden: first.hidden,
             msg: first.msg,
             heads: first.heads,
-        })
+        }
     }
 
     /// Every weight but the state-value columns equal in every bit. (Destructured, so that a new
