@@ -12,7 +12,12 @@ Round 0 follows the expert's plans (behaviour cloning); every later round rolls 
 out through randomly drawn ensemble members and labels the states it visits (DAgger), keeping all
 earlier data. A polish phase ends the run: more optimizer steps over all aggregated data with a
 fresh optimizer and a low-peak schedule (each round only trains briefly on a growing set, and the
-main schedule has annealed to zero by the last one). Loss per agent:
+main schedule has annealed to zero by the last one). An optional pocket stage (--pocket-stage, or
+--pocket-stage-from CKPT on a finished model) then collects fresh episodes whose goals are built
+around dead-end pockets (one agent's goal behind another's), labelled by an expert whose searches
+draw fresh tie-breakers (eph-solve collect --pockets --fresh-ties), and trains on them alone with a
+fresh optimizer: the states where a parked agent must make way, which the main rounds barely
+label because the expert's search failed there. Loss per agent:
   - cross-entropy of softmax(advantage) against 0.9 x the expert's action + 0.1 x a prior over the
     other actions (distance-reducing > stay > other free moves > blocked), so the runner-up actions
     that conflict resolution falls back to are ranked sensibly;
@@ -268,16 +273,49 @@ def engine(work: str | None = None) -> str:
     return ENGINE
 
 
-def run_collect(model, out, seed, first, episodes, expert_share, max_agents, max_nodes, threads):
+def run_collect(model, out, seed, first, episodes, expert_share, max_agents, max_nodes, threads, pockets=0.0,
+                fresh_ties=False):
     if os.path.exists(out):
         shutil.rmtree(out)
     cmd = [engine(), "collect", "--model", model, "--out", out, "--seed", str(seed), "--first", str(first),
            "--episodes", str(episodes), "--expert-share", str(expert_share), "--max-agents", str(max_agents),
            "--max-nodes", str(max_nodes), "--threads", str(threads)]
+    if pockets > 0:
+        cmd += ["--pockets", str(pockets)]
+    if fresh_ties:
+        cmd += ["--fresh-ties"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"error: {' '.join(cmd)} failed ({r.returncode}):\n{r.stderr}")
     return json.loads(r.stdout)
+
+
+INTERMEDIATE_META = {"eph.exporter": "models/train.py (intermediate)", "eph.contract_version": "1"}
+
+
+def collect_round(net, args, torch, log, name, model_file, data_dir, first, episodes, share, pockets, fresh_ties):
+    """Exports the current weights, collects one round with them and checks the training forward pass
+    against the Q-values the engine recorded. Returns the round and its history entry."""
+    model = os.path.join(args.work, model_file)
+    write_onnx(net, model, INTERMEDIATE_META)
+    out = os.path.join(args.work, data_dir)
+    t0 = time.time()
+    info = run_collect(model, out, args.seed, first, episodes, share, args.max_agents, args.max_nodes,
+                       args.threads, pockets, fresh_ties)
+    rnd = Round(out)
+    dev = check_forward(net, rnd, torch)
+    eps = [json.loads(line) for line in open(os.path.join(out, "episodes.jsonl"))]
+    pol = [e for e in eps if e["driver"] == "policy"]
+    solved = sum(e["solved"] for e in pol)
+    with_pockets = sum(1 for e in eps if e.get("pockets"))
+    shown = f" ({with_pockets} with pockets)" if with_pockets else ""
+    log(f"{name}: {episodes} episodes{shown}, {info['samples']} samples ({info['labelled']} labelled), "
+        f"{time.time() - t0:.0f} s; policy episodes solved {solved}/{len(pol)}; "
+        f"forward check max|dq| {dev:.2e}")
+    if dev > 1e-3:
+        raise SystemExit(f"error: the training forward pass disagrees with the engine (max |dq| {dev})")
+    return rnd, {"round": None, "episodes": episodes, "samples": info["samples"], "policy_solved": solved,
+                 "policy_episodes": len(pol), "collect_seconds": info["seconds"]}
 
 
 def check_forward(net, rnd: Round, torch, teams: int = 64) -> float:
@@ -505,6 +543,30 @@ def main(argv=None) -> int:
     ap.add_argument("--max-agents", type=int, default=64)
     ap.add_argument("--max-nodes", type=int, default=20000)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--pockets", type=float, default=0.0, metavar="F",
+                    help="fraction of episodes (every round) whose goals are rewritten into dead-end pockets, "
+                         "one agent's goal behind another's (eph-solve collect --pockets; 0: the shipped run)")
+    ap.add_argument("--fresh-ties", action="store_true",
+                    help="the expert's PIBT draws tie-breakers per candidate (eph-solve collect --fresh-ties): "
+                         "far fewer unlabelled states where a parked agent must make way; off: the shipped run")
+    ap.add_argument("--pocket-stage", action="store_true",
+                    help="after the polish, the pocket stage (see the module doc; off: the shipped run)")
+    ap.add_argument("--pocket-stage-from", metavar="CKPT",
+                    help="skip training: run the pocket stage on this state_dict, then the priority choice "
+                         "and the export (the split form of --pocket-stage; episodes from --first)")
+    ap.add_argument("--ckpt-priority", metavar="SIGN,SCALE", default="1,1",
+                    help="the conflict priority the --pocket-stage-from state_dict was exported with; its state "
+                         "head is divided by it (models/eph.pth: -1,1)")
+    ap.add_argument("--pocket-share", type=float, default=0.5,
+                    help="pocket stage: fraction of its episodes with pockets")
+    ap.add_argument("--pocket-episodes0", type=int, default=150, help="pocket stage: expert episodes")
+    ap.add_argument("--pocket-episodes", type=int, default=250,
+                    help="pocket stage: DAgger episodes (--expert-share of them expert-driven)")
+    ap.add_argument("--pocket-steps", type=int, default=800, help="pocket stage: optimizer steps")
+    ap.add_argument("--pocket-lr", type=float, default=2e-4, help="pocket stage: peak learning rate")
+    ap.add_argument("--first", type=int, default=0, metavar="I",
+                    help="first episode index of the run (a fine-tune on fresh episodes starts past the "
+                         "shipped run's 2250)")
     ap.add_argument("--val-agents", type=int, default=48,
                     help="agents per validation instance (families without their own agent count)")
     ap.add_argument("--val-count", type=int, default=6,
@@ -568,8 +630,21 @@ def main(argv=None) -> int:
     total_steps = (args.steps0 if args.keep_data == 0 else 0) + args.rounds * args.steps
     lr_at = warm_cosine(args.lr, 100, total_steps)
 
-    meta = {"eph.exporter": "models/train.py (intermediate)", "eph.contract_version": "1"}
     history = []
+    if args.pocket_stage_from:
+        try:
+            ck_sign, ck_scale = (float(x) for x in args.ckpt_priority.split(","))
+        except ValueError:
+            ap.error(f"--ckpt-priority {args.ckpt_priority!r}: give SIGN,SCALE such as -1,1")
+        if ck_sign * ck_scale == 0:
+            ap.error("--ckpt-priority with sign or scale 0: that export has no state head left to recover")
+        sd = torch.load(args.pocket_stage_from, map_location="cpu", weights_only=True)
+        for k in ("state.weight", "state.bias"):
+            sd[k] = sd[k] / (ck_sign * ck_scale)
+        net.load_state_dict(sd)
+        history = pocket_stage(net, args, args.first, [], log, torch)
+        torch.save(net.state_dict(), os.path.join(args.work, "trained.pth"))
+        return finish(net, args, history, started, log, torch)
     if args.finish:
         net.load_state_dict(torch.load(args.finish, map_location="cpu", weights_only=True))
         prev = os.path.join(args.work, "history.json")
@@ -577,7 +652,7 @@ def main(argv=None) -> int:
             history = json.load(open(prev)).get("rounds", [])
         return finish(net, args, history, started, log, torch)
     rounds = []
-    first = 0
+    first = args.first
     step = 0
     for r in range(args.keep_data):
         rnd = Round(os.path.join(args.work, f"data{r}"))
@@ -592,26 +667,13 @@ def main(argv=None) -> int:
     # --rounds after the kept ones.
     end = args.rounds + 1 if args.keep_data == 0 else args.keep_data + args.rounds
     for r in range(args.keep_data, end):
-        model = os.path.join(args.work, f"round{r}-in.onnx")
-        write_onnx(net, model, meta)
         episodes = args.episodes0 if r == 0 else args.episodes
         share = 1.0 if r == 0 else args.expert_share
-        t0 = time.time()
-        info = run_collect(model, os.path.join(args.work, f"data{r}"), args.seed, first, episodes, share,
-                           args.max_agents, args.max_nodes, args.threads)
+        rnd, entry = collect_round(net, args, torch, log, f"round {r}", f"round{r}-in.onnx", f"data{r}", first,
+                                   episodes, share, args.pockets, args.fresh_ties)
         first += episodes
-        rnd = Round(os.path.join(args.work, f"data{r}"))
-        dev = check_forward(net, rnd, torch)
-        eps = [json.loads(l) for l in open(os.path.join(rnd.path, "episodes.jsonl"))]
-        pol = [e for e in eps if e["driver"] == "policy"]
-        solved = sum(e["solved"] for e in pol)
-        log(f"round {r}: {episodes} episodes, {info['samples']} samples ({info['labelled']} labelled), "
-            f"{time.time() - t0:.0f} s; policy episodes solved {solved}/{len(pol)}; "
-            f"forward check max|dq| {dev:.2e}")
-        if dev > 1e-3:
-            raise SystemExit(f"error: the training forward pass disagrees with the engine (max |dq| {dev})")
-        history.append({"round": r, "episodes": episodes, "samples": info["samples"], "policy_solved": solved,
-                        "policy_episodes": len(pol), "collect_seconds": info["seconds"]})
+        entry["round"] = r
+        history.append(entry)
         rounds.append(rnd)
         steps = args.steps0 if r == 0 else args.steps
         t0 = time.time()
@@ -621,6 +683,9 @@ def main(argv=None) -> int:
         torch.save(net.state_dict(), os.path.join(args.work, f"round{r}.pth"))
     if args.polish_steps:
         polish(net, rounds, torch, args, log)
+    if args.pocket_stage:
+        torch.save(net.state_dict(), os.path.join(args.work, "polished.pth"))
+        history = pocket_stage(net, args, first, history, log, torch)
     torch.save(net.state_dict(), os.path.join(args.work, "trained.pth"))
     return finish(net, args, history, started, log, torch)
 
@@ -640,6 +705,28 @@ def polish(net, rounds, torch, args, log):
     train_round(net, opt, rounds, rng, torch, args, args.polish_steps, lr_at, 0, log, args.yield_weight,
                 args.way_weight)
     log(f"polish: done in {time.time() - t0:.0f} s")
+
+
+def pocket_stage(net, args, first: int, history, log, torch):
+    """Fresh pocket episodes (expert-driven, then DAgger with the same model) and --pocket-steps on
+    them alone. Like the polish it has its own Adam, schedule and batch order, so the one-command run
+    (--pocket-stage) and the split form on its polished weights (--pocket-stage-from) agree."""
+    rng = np.random.default_rng(args.seed)
+    opt = torch.optim.Adam(net.parameters(), lr=args.pocket_lr)
+    lr_at = warm_cosine(args.pocket_lr, 100, args.pocket_steps)
+    rounds = []
+    for k, (episodes, share) in enumerate(((args.pocket_episodes0, 1.0), (args.pocket_episodes, args.expert_share))):
+        rnd, entry = collect_round(net, args, torch, log, f"pocket stage {k}", f"pocket{k}-in.onnx", f"pocket{k}",
+                                   first, episodes, share, args.pocket_share, True)
+        first += episodes
+        entry["round"] = f"pocket{k}"
+        history.append(entry)
+        rounds.append(rnd)
+    t0 = time.time()
+    log(f"pocket stage: {args.pocket_steps} steps on its {len(rounds)} rounds, lr {args.pocket_lr:g}")
+    train_round(net, opt, rounds, rng, torch, args, args.pocket_steps, lr_at, 0, log)
+    log(f"pocket stage: trained {args.pocket_steps} steps in {time.time() - t0:.0f} s")
+    return history
 
 
 def variant_path(out: str, sign: float, scale: float) -> str:

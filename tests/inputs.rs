@@ -2209,4 +2209,56 @@ fn collect_writes_consistent_reproducible_labelled_data() {
         "2",
     ]);
     assert!(err.contains("--expert-share"), "{err}");
+
+    // Pocket teams with the fresh-tie expert: reproducible too, pockets present, and the expert
+    // still reaches every goal.
+    let (c, d) = (tmp("collect-c"), tmp("collect-d"));
+    let pocket_args = |out: &Path| {
+        let mut v = args(out);
+        v.extend(["--pockets".into(), "1".into(), "--fresh-ties".into()]);
+        v
+    };
+    ok_json(
+        &pocket_args(&c)
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    ok_json(
+        &pocket_args(&d)
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    for f in ["label.u8", "episodes.jsonl"] {
+        assert_eq!(
+            std::fs::read(c.join(f)).unwrap(),
+            std::fs::read(d.join(f)).unwrap(),
+            "{f} differs between two identical pocket runs"
+        );
+    }
+    let episodes: Vec<serde_json::Value> = std::fs::read_to_string(c.join("episodes.jsonl"))
+        .unwrap()
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert!(
+        episodes.iter().any(|e| e["pockets"].as_u64() > Some(0)),
+        "no pocket team in {episodes:?}"
+    );
+    for e in episodes.iter().filter(|e| e["driver"] == "expert") {
+        assert_eq!(e["solved"], true, "expert pocket episode {e}");
+    }
+    let err = fails(&[
+        "collect",
+        "--model",
+        s(&model),
+        "--out",
+        s(&c),
+        "--episodes",
+        "1",
+        "--pockets",
+        "1.5",
+    ]);
+    assert!(err.contains("--pockets 1.5 is not in [0, 1]"), "{err}");
 }

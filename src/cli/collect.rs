@@ -34,6 +34,14 @@ pub struct CollectArgs {
     /// LaCAM node limit per search (states whose search gives up are left unlabelled).
     #[arg(long, value_name = "K", default_value_t = 20_000)]
     pub max_nodes: usize,
+    /// Fraction of episodes whose goals are rewritten into dead-end pockets (one agent's goal
+    /// behind another's), so the expert's labels often ask a parked agent to make way.
+    #[arg(long, value_name = "F", default_value_t = 0.0)]
+    pub pockets: f64,
+    /// Expert searches draw PIBT's tie-breakers per candidate instead of once per cell: far
+    /// fewer failed searches where a parked agent must make way (see the model card).
+    #[arg(long)]
+    pub fresh_ties: bool,
     /// Worker threads [default: all cores].
     #[arg(long, value_name = "T")]
     pub threads: Option<usize>,
@@ -44,6 +52,12 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         return Err(Error::usage(
             format!("--expert-share {} is not in [0, 1]", args.expert_share),
             "pass a fraction such as 0.2",
+        ));
+    }
+    if !(0.0..=1.0).contains(&args.pockets) {
+        return Err(Error::usage(
+            format!("--pockets {} is not in [0, 1]", args.pockets),
+            "pass a fraction such as 0.5",
         ));
     }
     if args.max_agents < 1 {
@@ -61,6 +75,8 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         max_agents: args.max_agents,
         expert_share: args.expert_share,
         max_nodes: args.max_nodes,
+        pockets: args.pockets,
+        fresh_ties: args.fresh_ties,
     };
     let mut writer = Writer::create(&args.out)?;
     let started = std::time::Instant::now();

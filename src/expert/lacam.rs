@@ -40,6 +40,14 @@ pub struct Limits {
     /// Seed of the tie-breaking and constraint-order randomness (results are deterministic for a
     /// given seed).
     pub seed: u64,
+    /// Draw PIBT's tie-breaker afresh for every candidate of every call (as Okumura's LaCAM
+    /// does), instead of one fixed random value per cell for the whole search. With fixed
+    /// values an agent pushed off its goal at a pocket's entrance picks the same neighbour on
+    /// every revisit, often the pocket itself (a swap PIBT cannot undo), and only a constraint
+    /// on that low-priority agent, deep in the constraint tree, would change it: on generated
+    /// pocket teams most searches then fail even at 200,000 nodes (`make_pockets`). Off by
+    /// default because the shipped model's labels were made with fixed values.
+    pub fresh_ties: bool,
 }
 
 impl Default for Limits {
@@ -48,6 +56,7 @@ impl Default for Limits {
             max_nodes: 200_000,
             deadline: None,
             seed: 0,
+            fresh_ties: false,
         }
     }
 }
@@ -93,7 +102,7 @@ pub fn lacam(
     let n = starts.len();
     let goal_cfg: Vec<u32> = goals.iter().map(|&g| grid.index(g) as u32).collect();
     let mut rng = Rng::new(limits.seed);
-    let mut gen = Generator::new(grid, n, &mut rng);
+    let mut gen = Generator::new(grid, n, &mut rng, limits.fresh_ties);
     let dist = |i: usize, c: u32| fields.distance(i, grid.pos(c as usize));
 
     let mut nodes: Vec<HighNode> = Vec::new();
@@ -209,6 +218,8 @@ struct Generator<'r> {
     rng: &'r mut Rng,
     /// Random per-cell tie-breakers in [0, 1) for the candidate order.
     tie: Vec<f64>,
+    /// Draw a tie-breaker per candidate instead ([`Limits::fresh_ties`]).
+    fresh: bool,
     occupied_now: Vec<u32>,
     occupied_next: Vec<u32>,
     next: Vec<u32>,
@@ -216,11 +227,12 @@ struct Generator<'r> {
 }
 
 impl<'r> Generator<'r> {
-    fn new(grid: &Grid, n: usize, rng: &'r mut Rng) -> Generator<'r> {
+    fn new(grid: &Grid, n: usize, rng: &'r mut Rng, fresh: bool) -> Generator<'r> {
         let tie = (0..grid.len()).map(|_| rng.unit_f64()).collect();
         Generator {
             rng,
             tie,
+            fresh,
             occupied_now: vec![NONE; grid.len()],
             occupied_next: vec![NONE; grid.len()],
             next: vec![NONE; n],
@@ -299,11 +311,15 @@ impl<'r> Generator<'r> {
         let here = cfg[i];
         let mut cand = [(0f64, 0u32); 5];
         let mut len = 0;
+        let fresh = self.fresh;
+        let (tie, rng) = (&self.tie, &mut *self.rng);
         let mut push = |v: u32| {
-            cand[len] = (
-                fields.distance(i, grid.pos(v as usize)) as f64 + self.tie[v as usize],
-                v,
-            );
+            let t = if fresh {
+                rng.unit_f64()
+            } else {
+                tie[v as usize]
+            };
+            cand[len] = (fields.distance(i, grid.pos(v as usize)) as f64 + t, v);
             len += 1;
         };
         push(here);

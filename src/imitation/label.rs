@@ -20,6 +20,7 @@ pub struct Label<'a> {
 /// Keeps the current expert plan and answers label queries.
 pub struct Labeller {
     max_nodes: usize,
+    fresh_ties: bool,
     seed: u64,
     plan: Vec<Vec<Pos>>,
     /// Per agent, the first plan index from which it stays on its goal.
@@ -33,9 +34,11 @@ pub struct Labeller {
 }
 
 impl Labeller {
-    pub fn new(max_nodes: usize, seed: u64) -> Labeller {
+    /// `fresh_ties`: see [`Limits::fresh_ties`].
+    pub fn new(max_nodes: usize, fresh_ties: bool, seed: u64) -> Labeller {
         Labeller {
             max_nodes,
+            fresh_ties,
             seed,
             plan: Vec::new(),
             arrival: Vec::new(),
@@ -64,6 +67,7 @@ impl Labeller {
                 max_nodes: self.max_nodes,
                 deadline: None,
                 seed: self.seed.wrapping_add(self.searches),
+                fresh_ties: self.fresh_ties,
             };
             match lacam(grid, fields, pos, goals, &limits) {
                 Some(plan) => self.set_plan(plan, goals),

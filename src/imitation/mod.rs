@@ -9,6 +9,7 @@
 
 pub mod dataset;
 pub mod label;
+pub mod pockets;
 pub mod sampler;
 
 use std::sync::Arc;
@@ -52,6 +53,11 @@ pub struct CollectOptions {
     pub expert_share: f64,
     /// LaCAM node limit per search.
     pub max_nodes: usize,
+    /// LaCAM's PIBT draws tie-breakers per candidate ([`crate::expert::lacam::Limits::fresh_ties`]).
+    pub fresh_ties: bool,
+    /// Fraction of episodes whose goals are rewritten into dead-end pockets
+    /// ([`pockets::make_pockets`]); 0 draws exactly the episodes of earlier runs.
+    pub pockets: f64,
 }
 
 /// One line of `episodes.jsonl`.
@@ -72,6 +78,13 @@ pub struct EpisodeSummary {
     pub labelled: usize,
     pub searches: u64,
     pub search_failures: u64,
+    /// Pocket pairs in the team (omitted when 0, so earlier runs' files are unchanged).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub pockets: usize,
+}
+
+fn is_zero(n: &usize) -> bool {
+    *n == 0
 }
 
 /// Runs the episodes (in parallel, written in index order) and appends them to `writer`.
@@ -188,7 +201,8 @@ fn run_episode(
     options: &CollectOptions,
     index: u64,
 ) -> Result<(EpisodeSummary, EpisodeData)> {
-    let (family, instance) = sampler::episode(options.seed, index, options.max_agents)?;
+    let (family, instance, pockets) =
+        sampler::episode(options.seed, index, options.max_agents, options.pockets)?;
     let grid = instance.grid.clone();
     let fields = GoalFields::new(grid.clone(), &instance.goals);
     let n = instance.num_agents();
@@ -203,7 +217,7 @@ fn run_episode(
     } else {
         Driver::Policy
     };
-    let mut labeller = Labeller::new(options.max_nodes, options.seed ^ index);
+    let mut labeller = Labeller::new(options.max_nodes, options.fresh_ties, options.seed ^ index);
     let mut eval = Evaluator::new(net.clone());
     let mut data = EpisodeData::default();
     let mut rec = Recorder {
@@ -247,6 +261,7 @@ fn run_episode(
         labelled: data.label.iter().filter(|&&l| l != 255).count(),
         searches: labeller.searches,
         search_failures: labeller.failures,
+        pockets,
     };
     Ok((summary, data))
 }

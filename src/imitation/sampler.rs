@@ -5,7 +5,8 @@
 //! 62 × 118), and rooms-and-doors layouts up to 64 × 64 (the structure of game maps such as
 //! den312d, without using den312d). Large maps matter: they make the long episodes (150+ steps)
 //! in which the recurrent state must stay well-behaved. Team sizes are
-//! drawn on a log scale from 4 to `max_agents`, capped by the map's free space.
+//! drawn on a log scale from 4 to `max_agents`, capped by the map's free space. Optionally a
+//! share of the teams get goals rewritten around dead-end pockets ([`super::pockets`]).
 
 use crate::error::Result;
 use crate::instance::generate::{
@@ -13,6 +14,8 @@ use crate::instance::generate::{
     WarehouseParams,
 };
 use crate::instance::Instance;
+
+use super::pockets::make_pockets;
 
 /// The map family of an episode.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
@@ -24,7 +27,15 @@ pub enum Family {
 }
 
 /// Draws episode `index` of a run seeded with `seed` (independent of every other episode).
-pub fn episode(seed: u64, index: u64, max_agents: usize) -> Result<(Family, Instance)> {
+/// With probability `pockets` its goals are then rewritten into dead-end pockets
+/// ([`make_pockets`]); the third value is the number of pocket pairs. The draw with
+/// `pockets == 0` is the one every earlier run made (the pocket coin has its own stream).
+pub fn episode(
+    seed: u64,
+    index: u64,
+    max_agents: usize,
+    pockets: f64,
+) -> Result<(Family, Instance, usize)> {
     let mut rng = Rng::new(seed ^ index.wrapping_mul(0x9e37_79b9_7f4a_7c15));
     let family = match rng.below(10) {
         0..=3 => Family::Random,
@@ -36,7 +47,7 @@ pub fn episode(seed: u64, index: u64, max_agents: usize) -> Result<(Family, Inst
     let span = (max_agents.max(4) as f64).log2() - 2.0;
     let want = (2f64.powf(2.0 + rng.unit_f64() * span)).round() as usize;
     let place = |free: usize| want.clamp(1, (free / 4).max(1));
-    let g: Generated = match family {
+    let mut g: Generated = match family {
         Family::Random => {
             let size = 10 + rng.below(31) as usize;
             // Probe the map first, then draw the team for its free space from the same seed.
@@ -85,6 +96,13 @@ pub fn episode(seed: u64, index: u64, max_agents: usize) -> Result<(Family, Inst
             rooms_instance(&p)?
         }
     };
+    let mut made = 0;
+    if pockets > 0.0 {
+        let mut coin = Rng::new(seed ^ index.wrapping_mul(0xa076_1d64_78bd_642f) ^ 0x90c4e7);
+        if coin.unit_f64() < pockets {
+            made = make_pockets(&g.grid, &g.starts, &mut g.goals, &mut coin);
+        }
+    }
     let name = format!("train-{index}");
-    Ok((family, g.instance(name)?))
+    Ok((family, g.instance(name)?, made))
 }
