@@ -16,19 +16,22 @@ use crate::observe::distance::bfs_distances;
 /// Longest corridor walked from a dead end (cells), so pockets stay local to a field of view.
 const MAX_CORRIDOR: usize = 8;
 
+/// The free 4-neighbours of cell `i`.
+fn free_neighbours(grid: &Grid, i: usize) -> Vec<usize> {
+    let mut v = Vec::with_capacity(4);
+    grid.for_each_neighbour(i, |j| {
+        if !grid.is_blocked_at(j) {
+            v.push(j)
+        }
+    });
+    v
+}
+
 /// A dead-end corridor: `cells[0]` is the dead end, each later cell is on the only way to all
 /// earlier ones; the last is the first cell that is not a corridor cell (normally a junction)
 /// or the corridor cell at [`MAX_CORRIDOR`].
 fn corridor(grid: &Grid, dead_end: usize) -> Vec<usize> {
-    let free_neighbours = |i: usize| {
-        let mut v = Vec::with_capacity(4);
-        grid.for_each_neighbour(i, |j| {
-            if !grid.is_blocked_at(j) {
-                v.push(j)
-            }
-        });
-        v
-    };
+    let free_neighbours = |i: usize| free_neighbours(grid, i);
     let mut cells = vec![dead_end];
     let mut prev = dead_end;
     let mut cur = free_neighbours(dead_end)[0];
@@ -52,11 +55,7 @@ pub fn make_pockets(grid: &Grid, starts: &[Pos], goals: &mut [Pos], rng: &mut Rn
     if n < 2 {
         return 0;
     }
-    let degree = |i: usize| {
-        let mut d = 0;
-        grid.for_each_neighbour(i, |j| d += usize::from(!grid.is_blocked_at(j)));
-        d
-    };
+    let degree = |i: usize| free_neighbours(grid, i).len();
     let mut dead_ends: Vec<usize> = (0..grid.len())
         .filter(|&i| !grid.is_blocked_at(i) && degree(i) == 1)
         .collect();
