@@ -4,16 +4,21 @@ runner, and print the model card's table: ours next to the paper's, with the mak
 
     python models/evaluate.py [--model models/eph.models] [--limit N] [--only den312d,warehouse]
                               [--agents 4,8,16,32,64] [--scen-agents 128,256] [--scen-limit N]
-                              [--out results.json]
+                              [--piece N] [--resume] [--engine PATH] [--out results.json]
 
 Each setting is one `eph-solve bench` run (full ensemble, the preset the paper uses for the map
-kind, each instance's own cap: 256 for den312d and 40x40, 512 for warehouse); results are saved as
-they come, so an interrupted run keeps what it finished. Shared data: $EPH_SHARED, else ../shared.
+kind, each instance's own cap: 256 for den312d and 40x40, 512 for warehouse), or with --piece N
+several runs of N instances each (`bench --skip`), merged. Every run's JSON is saved as it
+finishes; with --resume a run whose JSON is already there, for the same model bytes, is read
+instead of run again, so a long evaluation (hours on 2 cores) survives interruptions.
+Shared data: $EPH_SHARED, else ../shared.
 """
 
 from __future__ import annotations
 
 import argparse
+import glob
+import hashlib
 import json
 import os
 import subprocess
@@ -36,7 +41,9 @@ def shared() -> str:
     return d
 
 
-def engine() -> str:
+def engine(given=None) -> str:
+    if given:
+        return given
     subprocess.run(["cargo", "build", "--release", "--bin", "eph-solve"],
                    cwd=REPO, check=True, capture_output=True)
     return os.path.join(REPO, "target", "release", "eph-solve")
@@ -49,12 +56,77 @@ def settings(sh: str, only, agents, scen_agents):
             continue
         for n in agents:
             name = f"{kind}_{n}agents" + ("_0.3density" if kind == "40length" else "")
-            yield kind, n, name, ["--instances", os.path.join(ts, name + ".json")]
+            path = os.path.join(ts, name + ".json")
+            with open(path) as f:
+                size = len(json.load(f)["instances"])
+            yield kind, n, name, ["--instances", path], size
     for kind, stem in (("den312d", "den312d-random-*.scen"), ("warehouse", "warehouse-10-20-10-2-1-random-*.scen")):
         if only and kind not in only:
             continue
         for n in scen_agents:
-            yield kind, n, f"{kind}-scen_{n}agents", ["--scen-glob", os.path.join(sh, "maps", stem), "--agents", str(n)]
+            pattern = os.path.join(sh, "maps", stem)
+            yield kind, n, f"{kind}-scen_{n}agents", ["--scen-glob", pattern, "--agents", str(n)], len(glob.glob(pattern))
+
+
+def model_files(model: str):
+    """The ONNX files a --model argument names: a .models list (one file per line, relative to the
+    list, '#' comments) or comma-separated paths."""
+    out = []
+    for m in model.split(","):
+        if m.endswith(".models"):
+            with open(m) as f:
+                lines = [ln.split("#")[0].strip() for ln in f]
+            out += [os.path.join(os.path.dirname(m), ln) for ln in lines if ln]
+        else:
+            out.append(m)
+    return out
+
+
+def model_stamp(model: str) -> str:
+    """A short digest of the model files' bytes, in order: results on disk are reused only for
+    exactly these models."""
+    h = hashlib.sha256()
+    for path in model_files(model):
+        with open(path, "rb") as f:
+            h.update(hashlib.sha256(f.read()).digest())
+    return h.hexdigest()[:12]
+
+
+def merge(parts):
+    """One setting's summary from the bench summaries of its pieces, computed as the bench runner
+    computes it (means over instances; median of the per-instance wall times)."""
+    results = [r for st in parts for r in st["results"]]
+    names = [r["name"] for r in results]
+    if len(set(names)) != len(names):
+        raise SystemExit(f"error: pieces of {parts[0]['name']} overlap: {sorted(names)}")
+    n = len(results)
+    mean = lambda xs: sum(xs) / n
+    secs = sorted(r["seconds"] for r in results)
+    mid = n // 2
+    return {
+        "name": parts[0]["name"], "instances": n, "results": results,
+        "success_rate": mean([float(r["success"]) for r in results]),
+        "mean_episode_length": mean([r["episode_length"] for r in results]),
+        "mean_makespan_lower_bound": mean([r["makespan_lower_bound"] for r in results]),
+        "mean_el_over_lower_bound": mean([r["episode_length"] / max(r["makespan_lower_bound"], 1)
+                                          for r in results]),
+        "mean_sum_of_costs": mean([r["sum_of_costs"] for r in results]),
+        "median_seconds": secs[mid] if n % 2 else (secs[mid - 1] + secs[mid]) / 2,
+    }
+
+
+def run_bench(exe, extra, args, out, skip, limit, resume):
+    """One bench run over instances skip..skip+limit (or its saved JSON with --resume); returns its
+    setting summary."""
+    if not (resume and os.path.exists(out)):
+        cmd = [exe, "bench", *extra, "--model", args.model, "--threads", str(args.threads),
+               "--skip", str(skip), "--limit", str(limit), "--out", out + ".tmp"]
+        r = subprocess.run(cmd, capture_output=True, text=True)
+        if r.returncode != 0:
+            raise SystemExit(f"error: {' '.join(cmd)} failed ({r.returncode}):\n{r.stderr}")
+        os.replace(out + ".tmp", out)
+    with open(out) as f:
+        return json.load(f)["settings"][0]
 
 
 def row(kind, n, name, st):
@@ -94,27 +166,36 @@ def main(argv=None) -> int:
     ap.add_argument("--scen-agents", default="128,256", help="agent counts on the MovingAI scen files ('' = none)")
     ap.add_argument("--scen-limit", type=int, help="first N scen files per map")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--piece", type=int, help="run each setting in pieces of N instances (bench --skip), merged")
+    ap.add_argument("--resume", action="store_true",
+                    help="reuse every saved run JSON made with the same model bytes instead of running it again")
+    ap.add_argument("--engine", help="the eph-solve binary to run (default: cargo build --release)")
     ap.add_argument("--out", default="eval-results.json")
     args = ap.parse_args(argv)
+    if args.piece is not None and args.piece < 1:
+        ap.error(f"--piece {args.piece}: give a piece size of at least 1 instance")
     sh = shared()
-    exe = engine()
+    try:
+        stamp = model_stamp(args.model)
+    except OSError as e:
+        ap.error(f"--model {args.model}: cannot read {e.filename}: {e.strerror}")
+    exe = engine(args.engine)
     only = set(args.only.split(",")) if args.only else None
     scen_agents = [int(x) for x in args.scen_agents.split(",") if x]
     rows = []
     agents = [int(x) for x in args.agents.split(",") if x]
-    for kind, n, name, extra in settings(sh, only, agents, scen_agents):
-        out = os.path.splitext(args.out)[0] + f".{name}.json"
+    for kind, n, name, extra, size in settings(sh, only, agents, scen_agents):
+        stem = os.path.splitext(args.out)[0] + f".{name}"
         lim = args.scen_limit if "scen" in name else args.limit
-        cmd = [exe, "bench", *extra, "--model", args.model, "--threads", str(args.threads), "--out", out]
-        if lim:
-            cmd += ["--limit", str(lim)]
         t0 = time.time()
-        r = subprocess.run(cmd, capture_output=True, text=True)
-        if r.returncode != 0:
-            print(f"error: {' '.join(cmd)} failed ({r.returncode}):\n{r.stderr}", file=sys.stderr)
+        total = min(size, lim) if lim else size
+        if total == 0:
+            print(f"error: {name} has no instances", file=sys.stderr)
             return 1
-        with open(out) as f:
-            st = json.load(f)["settings"][0]
+        piece = args.piece or total
+        # Each run's file names the model bytes and the instances it covers.
+        st = merge([run_bench(exe, extra, args, f"{stem}.{stamp}.{a}-{min(a + piece, total)}.json", a,
+                              min(piece, total - a), args.resume) for a in range(0, total, piece)])
         rows.append(row(kind, n, name, st))
         x = rows[-1]
         print(f"{name}: SR {100 * x['success_rate']:.0f}% EL {x['mean_episode_length']:.2f} "

@@ -2262,3 +2262,71 @@ fn collect_writes_consistent_reproducible_labelled_data() {
     ]);
     assert!(err.contains("--pockets 1.5 is not in [0, 1]"), "{err}");
 }
+
+/// `bench --skip/--limit` runs a window of a setting: instances keep their names and results, so
+/// pieces of a long evaluation merge into the whole (models/evaluate.py --piece); an empty window
+/// is an error, not an empty table.
+#[test]
+fn bench_windows_keep_instance_names_and_results() {
+    let dir = tmp("bench-window");
+    let ts = shared().join("benchmarks/eph-testsets/den312d_4agents.json");
+    let model = repo("models/eph.onnx");
+    let run = |name: &str, window: &[&str]| -> Vec<(String, u64, u64)> {
+        let out = dir.join(name);
+        let mut args = vec![
+            "bench",
+            "--instances",
+            s(&ts),
+            "--model",
+            s(&model),
+            "--member",
+            "0",
+            "--threads",
+            "1",
+            "--out",
+            s(&out),
+        ];
+        args.extend_from_slice(window);
+        let o = bin(&args);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+        v["settings"][0]["results"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|r| {
+                (
+                    r["name"].as_str().unwrap().to_string(),
+                    r["episode_length"].as_u64().unwrap(),
+                    r["sum_of_costs"].as_u64().unwrap(),
+                )
+            })
+            .collect()
+    };
+    let head = run("head.json", &["--limit", "3"]);
+    let names: Vec<&str> = head.iter().map(|r| r.0.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "den312d_4agents#0",
+            "den312d_4agents#1",
+            "den312d_4agents#2"
+        ]
+    );
+    let pieces = [
+        run("a.json", &["--limit", "1"]),
+        run("b.json", &["--skip", "1", "--limit", "2"]),
+    ]
+    .concat();
+    assert_eq!(pieces, head);
+    let tail = run("tail.json", &["--skip", "98", "--limit", "5"]);
+    let names: Vec<&str> = tail.iter().map(|r| r.0.as_str()).collect();
+    assert_eq!(names, ["den312d_4agents#98", "den312d_4agents#99"]);
+    let out = bin(&["bench", "--instances", s(&ts), "--skip", "100"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains("den312d_4agents has no instance left after --skip 100"),
+        "{err}"
+    );
+}

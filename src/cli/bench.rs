@@ -25,9 +25,14 @@ pub struct BenchArgs {
     #[arg(long, value_name = "N", value_delimiter = ',', requires = "scen_glob")]
     pub agents: Vec<usize>,
 
-    /// At most this many instances per setting (the first ones).
+    /// At most this many instances per setting (the first ones after --skip).
     #[arg(long, value_name = "N")]
     pub limit: Option<usize>,
+
+    /// Leave out the first N instances of each setting; instances keep their own names and
+    /// indices, so a long setting can run in pieces (`--skip 50 --limit 25`) and be merged.
+    #[arg(long, value_name = "N", default_value_t = 0)]
+    pub skip: usize,
 
     /// Ensemble preset (default by map kind, as for a solve).
     #[arg(long, value_enum)]
@@ -158,14 +163,14 @@ fn settings(args: &BenchArgs) -> Result<Vec<Setting>> {
     let mut out = Vec::new();
     for path in &args.instances {
         let ts = TestSet::load(path)?;
-        let k = args.limit.unwrap_or(ts.len()).min(ts.len());
+        let (from, to) = window(ts.len(), args.skip, args.limit);
         let name = path
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default();
         out.push(Setting {
             name,
-            sources: (0..k)
+            sources: (from..to)
                 .map(|index| Source::TestSet {
                     path: path.clone(),
                     index,
@@ -176,9 +181,9 @@ fn settings(args: &BenchArgs) -> Result<Vec<Setting>> {
     }
     if let Some(pattern) = &args.scen_glob {
         let mut files = glob(pattern)?;
-        if let Some(l) = args.limit {
-            files.truncate(l);
-        }
+        let (from, to) = window(files.len(), args.skip, args.limit);
+        files.truncate(to);
+        files.drain(..from);
         let agents: Vec<Option<usize>> = if args.agents.is_empty() {
             vec![None]
         } else {
@@ -206,6 +211,15 @@ fn settings(args: &BenchArgs) -> Result<Vec<Setting>> {
             });
         }
     }
+    if let Some(s) = out.iter().find(|s| s.sources.is_empty()) {
+        return Err(Error::usage(
+            format!(
+                "setting {} has no instance left after --skip {}",
+                s.name, args.skip
+            ),
+            "give a --skip below the setting's instance count",
+        ));
+    }
     if out.is_empty() {
         return Err(Error::usage(
             "nothing to benchmark",
@@ -213,6 +227,12 @@ fn settings(args: &BenchArgs) -> Result<Vec<Setting>> {
         ));
     }
     Ok(out)
+}
+
+/// The instance indices `from..to` of a setting of `len` instances after `skip` and `limit`.
+fn window(len: usize, skip: usize, limit: Option<usize>) -> (usize, usize) {
+    let from = skip.min(len);
+    (from, limit.map_or(len, |l| from.saturating_add(l).min(len)))
 }
 
 pub fn run(args: &BenchArgs) -> Result<()> {
