@@ -2322,11 +2322,16 @@ fn bench_windows_keep_instance_names_and_results() {
     let tail = run("tail.json", &["--skip", "98", "--limit", "5"]);
     let names: Vec<&str> = tail.iter().map(|r| r.0.as_str()).collect();
     assert_eq!(names, ["den312d_4agents#98", "den312d_4agents#99"]);
-    let out = bin(&["bench", "--instances", s(&ts), "--skip", "100"]);
-    let err = String::from_utf8_lossy(&out.stderr);
-    assert_eq!(out.status.code(), Some(2), "{err}");
-    assert!(
-        err.contains("den312d_4agents has no instance left after --skip 100"),
-        "{err}"
-    );
+    for (window, want) in [
+        (
+            ["--skip", "100"],
+            "den312d_4agents has 100 instances: none left after --skip 100",
+        ),
+        (["--limit", "0"], "none left after --skip 0 --limit 0"),
+    ] {
+        let out = bin(&[&["bench", "--instances", s(&ts)][..], &window].concat());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{err}");
+        assert!(err.contains(want) && !err.contains("panicked"), "{err}");
+    }
 }

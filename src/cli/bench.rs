@@ -163,11 +163,11 @@ fn settings(args: &BenchArgs) -> Result<Vec<Setting>> {
     let mut out = Vec::new();
     for path in &args.instances {
         let ts = TestSet::load(path)?;
-        let (from, to) = window(ts.len(), args.skip, args.limit);
         let name = path
             .file_stem()
             .map(|s| s.to_string_lossy().into_owned())
             .unwrap_or_default();
+        let (from, to) = window(&name, ts.len(), args)?;
         out.push(Setting {
             name,
             sources: (from..to)
@@ -181,7 +181,7 @@ fn settings(args: &BenchArgs) -> Result<Vec<Setting>> {
     }
     if let Some(pattern) = &args.scen_glob {
         let mut files = glob(pattern)?;
-        let (from, to) = window(files.len(), args.skip, args.limit);
+        let (from, to) = window(pattern, files.len(), args)?;
         files.truncate(to);
         files.drain(..from);
         let agents: Vec<Option<usize>> = if args.agents.is_empty() {
@@ -211,15 +211,6 @@ fn settings(args: &BenchArgs) -> Result<Vec<Setting>> {
             });
         }
     }
-    if let Some(s) = out.iter().find(|s| s.sources.is_empty()) {
-        return Err(Error::usage(
-            format!(
-                "setting {} has no instance left after --skip {}",
-                s.name, args.skip
-            ),
-            "give a --skip below the setting's instance count",
-        ));
-    }
     if out.is_empty() {
         return Err(Error::usage(
             "nothing to benchmark",
@@ -229,10 +220,23 @@ fn settings(args: &BenchArgs) -> Result<Vec<Setting>> {
     Ok(out)
 }
 
-/// The instance indices `from..to` of a setting of `len` instances after `skip` and `limit`.
-fn window(len: usize, skip: usize, limit: Option<usize>) -> (usize, usize) {
-    let from = skip.min(len);
-    (from, limit.map_or(len, |l| from.saturating_add(l).min(len)))
+/// The instance indices `from..to` that --skip and --limit leave of a setting of `len`
+/// instances; none left is an error (an empty table would read as a result).
+fn window(name: &str, len: usize, args: &BenchArgs) -> Result<(usize, usize)> {
+    let from = args.skip.min(len);
+    let to = args.limit.map_or(len, |l| from.saturating_add(l).min(len));
+    if from == to {
+        return Err(Error::usage(
+            format!(
+                "{name} has {len} instances: none left after --skip {}{}",
+                args.skip,
+                args.limit
+                    .map_or(String::new(), |l| format!(" --limit {l}"))
+            ),
+            "give a --skip below the instance count and a --limit of at least 1",
+        ));
+    }
+    Ok((from, to))
 }
 
 pub fn run(args: &BenchArgs) -> Result<()> {
