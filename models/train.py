@@ -12,8 +12,8 @@ Round 0 follows the expert's plans (behaviour cloning); every later round rolls 
 out through randomly drawn ensemble members and labels the states it visits (DAgger), keeping all
 earlier data. A polish phase ends the run: more optimizer steps over all aggregated data with a
 fresh optimizer and a low-peak schedule (each round only trains briefly on a growing set, and the
-main schedule has annealed to zero by the last one). An optional pocket stage (--pocket-stage, or
---pocket-stage-from CKPT on a finished model) then collects fresh episodes whose goals are built
+main schedule has annealed to zero by the last one). A pocket stage (on by default; the split form
+--pocket-stage-from CKPT runs it on a finished model) then collects fresh episodes whose goals are built
 around dead-end pockets (one agent's goal behind another's), labelled by an expert whose searches
 draw fresh tie-breakers (eph-solve collect --pockets --fresh-ties), and trains on them alone with a
 fresh optimizer: the states where a parked agent must make way, which the main rounds barely
@@ -548,15 +548,18 @@ def main(argv=None) -> int:
                          "one agent's goal behind another's (eph-solve collect --pockets; 0: the shipped run)")
     ap.add_argument("--fresh-ties", action="store_true",
                     help="the expert's PIBT draws tie-breakers per candidate (eph-solve collect --fresh-ties): "
-                         "far fewer unlabelled states where a parked agent must make way; off: the shipped run")
-    ap.add_argument("--pocket-stage", action="store_true",
-                    help="after the polish, the pocket stage (see the module doc; off: the shipped run)")
+                         "far fewer unlabelled states where a parked agent must make way; off: the shipped run's "
+                         "rounds (its pocket stage always draws them)")
+    ap.add_argument("--pocket-stage", action=argparse.BooleanOptionalAction, default=True,
+                    help="after the polish, the pocket stage (see the module doc; on: the shipped run; "
+                         "--no-pocket-stage: the model shipped before it)")
     ap.add_argument("--pocket-stage-from", metavar="CKPT",
                     help="skip training: run the pocket stage on this state_dict, then the priority choice "
                          "and the export (the split form of --pocket-stage; episodes from --first)")
     ap.add_argument("--ckpt-priority", metavar="SIGN,SCALE", default="1,1",
                     help="the conflict priority the --pocket-stage-from state_dict was exported with; its state "
-                         "head is divided by it (models/eph.pth: -1,1)")
+                         "head is divided by it (models/eph.pth: -1,2; the polished weights the shipped pocket stage "
+                         "started from, git show db99090:models/eph.pth: -1,1)")
     ap.add_argument("--pocket-share", type=float, default=0.5,
                     help="pocket stage: fraction of its episodes with pockets")
     ap.add_argument("--pocket-episodes0", type=int, default=150, help="pocket stage: expert episodes")
