@@ -12,11 +12,11 @@ Round 0 follows the expert's plans (behaviour cloning); every later round rolls 
 out through randomly drawn ensemble members and labels the states it visits (DAgger), keeping all
 earlier data. A polish phase ends the run: more optimizer steps over all aggregated data with a
 fresh optimizer and a low-peak schedule (each round only trains briefly on a growing set, and the
-main schedule has annealed to zero by the last one). A pocket stage (on by default; the split form
---pocket-stage-from CKPT runs it on a finished model) then collects fresh episodes whose goals are built
-around dead-end pockets (one agent's goal behind another's), labelled by an expert whose searches
-draw fresh tie-breakers (eph-solve collect --pockets --fresh-ties), and trains on them alone with a
-fresh optimizer: the states where a parked agent must make way, which the main rounds barely
+main schedule has annealed to zero by the last one). A pocket stage (on by default; its split
+form --pocket-stage-from CKPT runs it on a finished model) then collects fresh episodes whose goals
+are built around dead-end pockets (one agent's goal behind another's), labelled by an expert whose
+searches draw fresh tie-breakers (eph-solve collect --pockets --fresh-ties), and trains on them
+alone with a fresh optimizer: the states where a parked agent must make way, which the main rounds barely
 label because the expert's search failed there. Loss per agent:
   - cross-entropy of softmax(advantage) against 0.9 x the expert's action + 0.1 x a prior over the
     other actions (distance-reducing > stay > other free moves > blocked), so the runner-up actions
