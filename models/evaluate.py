@@ -131,6 +131,7 @@ def run_bench(exe, extra, args, out, skip, limit, resume):
 
 def row(kind, n, name, st):
     paper = PAPER.get(kind, {}).get(n) if "scen" not in name else None
+    failed = [r["name"] for r in st["results"] if not r["success"]]
     return {
         "setting": name, "kind": kind, "agents": n, "instances": st["instances"],
         "success_rate": st["success_rate"], "mean_episode_length": st["mean_episode_length"],
@@ -138,6 +139,11 @@ def row(kind, n, name, st):
         "el_over_lb": st["mean_el_over_lower_bound"], "mean_sum_of_costs": st["mean_sum_of_costs"],
         "median_seconds": st["median_seconds"], "paper_el": paper,
         "paper_sr": 1.0 if paper is not None else None,
+        "failures": failed,
+        # Failures whose closest member leaves an agent walled in by parked ones (the engine's
+        # diagnosis; None where the results come from an engine that predates it).
+        "failures_walled_in": (sum(1 for r in st["results"] if not r["success"] and r["walled_in"] > 0)
+                               if all("walled_in" in r for r in st["results"] if not r["success"]) else None),
     }
 
 

@@ -31,8 +31,9 @@
 //!   [`ensemble::MemberConfig`]s), one member only, the step cap, the worker threads.
 //!   [`Planner::check`](planner::Planner::check) validates options without solving.
 //! - [`planner::Outcome`]: the validated [`solution::Solution`] (paths, makespan, sum of costs,
-//!   the selected member) and every member's [`ensemble::MemberRun`] (success, steps,
-//!   communication count, why it stopped early).
+//!   the selected member, and for a failure its [`solution::diagnose`] diagnosis) and every
+//!   member's [`ensemble::MemberRun`] (success, steps, communication count, why it stopped
+//!   early).
 //! - [`Planner::replay`](planner::Planner::replay) re-runs one member with a
 //!   [`record::StepObserver`] that sees every step (positions, Q-values, moves and why each
 //!   agent made them); [`record::trace::Trace`] is the observer behind `eph-solve --trace`.
@@ -69,7 +70,7 @@
 //!
 //! [`instance`] (files, generators) → [`observe`] (6×9×9 views) → [`network`] (ONNX policy) →
 //! [`strategies`] (A\*, conflict resolution, escape policy) → [`step`] (one environment step) →
-//! [`ensemble`] (members, selection) → [`solution`] (paths, validation) → [`record`] (step
+//! [`ensemble`] (members, selection) → [`solution`] (paths, validation, diagnosis) → [`record`] (step
 //! observers).
 
 pub mod bench;

@@ -54,6 +54,7 @@ use crate::observe::distance::UNREACHABLE;
 use crate::observe::GoalFields;
 use crate::record::log::StepLog;
 use crate::record::StepObserver;
+use crate::solution::diagnose::diagnose;
 use crate::solution::validate::validate;
 use crate::solution::Solution;
 
@@ -536,6 +537,10 @@ impl Planner {
             chosen,
         );
         solution.selected_member = indices[chosen];
+        solution.diagnosis = diagnose(&instance.grid, &instance.goals, &runs).map(|mut d| {
+            (d.member, d.model) = (indices[d.member], models[d.member]);
+            d
+        });
         for ((m, &i), &model) in solution.members.iter_mut().zip(&indices).zip(&models) {
             m.index = i;
             m.model = model;

@@ -1838,6 +1838,63 @@ fn solve_output_is_byte_identical_across_thread_counts_and_runs() {
     }
 }
 
+/// A failed solve says why: exit 1, and the closest member's agents off goal, each with its
+/// distance and whether agents parked on their goals wall it in, in the JSON and on stderr. On a
+/// 1×5 corridor agent 1 starts on its goal between agent 0 and agent 0's goal; the check is
+/// recomputed here from the plan, whatever the model does in its one step.
+#[test]
+fn a_failed_solve_reports_the_agents_left_and_which_are_walled_in() {
+    let dir = tmp("diagnosis");
+    std::fs::write(
+        dir.join("c.map"),
+        "type octile\nheight 1\nwidth 5\nmap\n.....\n",
+    )
+    .unwrap();
+    let scen = dir.join("c.scen");
+    std::fs::write(
+        &scen,
+        "version 1\n0\tc.map\t5\t1\t0\t0\t4\t0\t4\n0\tc.map\t5\t1\t2\t0\t2\t0\t0\n",
+    )
+    .unwrap();
+    let out = dir.join("out.json");
+    let model = repo("models/eph.onnx");
+    let o = bin(&[
+        "--scen",
+        s(&scen),
+        "--model",
+        s(&model),
+        "--member",
+        "1",
+        "--max-steps",
+        "1",
+        "--out",
+        s(&out),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!(v["success"], false);
+    let d = &v["diagnosis"];
+    assert_eq!(d["member"], 1);
+    let end = |a: usize| {
+        v["paths"][a].as_array().unwrap().last().unwrap()[1]
+            .as_i64()
+            .unwrap()
+    };
+    let (c0, c1) = (end(0), end(1));
+    let left = d["left"].as_array().unwrap();
+    assert_eq!(left.len(), 1 + usize::from(c1 != 2), "{d}");
+    assert_eq!(left[0]["agent"], 0);
+    assert_eq!(left[0]["distance"], 4 - c0);
+    // Agent 1 on its goal (col 2) walls agent 0 in unless agent 0 is already past it.
+    assert_eq!(left[0]["walled_in"], c1 == 2 && c0 < 2, "{d}");
+    assert_eq!(d["arrived"], 2 - left.len());
+    assert!(
+        err.contains("diagnosis: closest member 1 (") && err.contains("agent 0 at row 0, col "),
+        "{err}"
+    );
+}
+
 /// An ensemble over several models is the union of their single-model ensembles: model by model
 /// the same runs, then the reference's selection over all of them (first model first), and the
 /// lockstep early stop changes none of it. Two genuinely different networks: the shipped one and

@@ -31,6 +31,12 @@ pub struct InstanceResult {
     pub network_seconds: f64,
     pub strategy_seconds: f64,
     pub time_limited: bool,
+    /// Failures only: the agents that the closest member left off goal, and how many of them
+    /// are walled in by agents parked on their goals (`solution::diagnose`).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub left: Option<usize>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub walled_in: Option<usize>,
     /// Leave-one-out passes (self passes included) over all member steps, before sharing: the
     /// ONNX graph's K summed (native engine only).
     pub passes: Option<u64>,
@@ -91,6 +97,8 @@ pub struct SettingSummary {
     /// Strategy time (A*, resolution, AEP, bookkeeping, summed over members) / wall time.
     pub strategy_share: f64,
     pub time_limited: usize,
+    /// Failed instances whose closest member leaves at least one agent walled in.
+    pub failures_walled_in: usize,
     /// Each model alone, where every instance has [`InstanceResult::per_model`].
     #[serde(skip_serializing_if = "Option::is_none")]
     pub per_model: Option<Vec<ModelSummary>>,
@@ -144,6 +152,8 @@ pub fn run_instance(
         network_seconds: out.profile.network,
         strategy_seconds: out.profile.strategies,
         time_limited: out.time_limited,
+        left: out.solution.diagnosis.as_ref().map(|d| d.left.len()),
+        walled_in: out.solution.diagnosis.as_ref().map(|d| d.walled_in()),
         passes: (net.passes_unshared > 0).then_some(net.passes_unshared),
         shared_agent_fraction: (net.agents > 0)
             .then(|| net.agent_evaluations as f64 / net.agents as f64),
@@ -226,6 +236,10 @@ pub fn summarise(
         network_share: div(results.iter().map(|r| r.network_seconds).sum()),
         strategy_share: div(results.iter().map(|r| r.strategy_seconds).sum()),
         time_limited: results.iter().filter(|r| r.time_limited).count(),
+        failures_walled_in: results
+            .iter()
+            .filter(|r| r.walled_in.is_some_and(|w| w > 0))
+            .count(),
         per_model: per_model_summary(&results),
         results,
     }

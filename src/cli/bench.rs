@@ -423,5 +423,19 @@ fn print_table(summaries: &[SettingSummary], paper: bool) {
                 m.mean_el_over_lower_bound
             );
         }
+        let failed: Vec<&str> = s
+            .results
+            .iter()
+            .filter(|r| !r.success)
+            .map(|r| r.name.rsplit('#').next().unwrap_or(&r.name))
+            .collect();
+        if !failed.is_empty() {
+            println!(
+                "  {} failed ({}), {} of them ending with an agent walled in by parked agents",
+                failed.len(),
+                failed.join(" "),
+                s.failures_walled_in
+            );
+        }
     }
 }

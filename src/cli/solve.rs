@@ -6,7 +6,8 @@ use std::path::{Path, PathBuf};
 use eph::ensemble::{tau_rho_grid, AepChoice, Preset};
 use eph::planner::{default_preset, Planner, Problem, SolveOptions};
 use eph::record::trace::Trace;
-use eph::solution::plan_text;
+use eph::solution::diagnose::Diagnosis;
+use eph::solution::{plan_text, Solution};
 use eph::{Error, Result};
 
 use super::source::InstanceArgs;
@@ -252,11 +253,54 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
             );
         }
     }
+    if let Some(d) = &solution.diagnosis {
+        eprintln!("{}", diagnosis_line(d, solution));
+    }
     Ok(if solution.success {
         Outcome::Solved
     } else {
         Outcome::Unsolved
     })
+}
+
+/// The failure's diagnosis in one line: the closest member and the agents it left (the first
+/// few; the JSON has them all).
+fn diagnosis_line(d: &Diagnosis, solution: &Solution) -> String {
+    const SHOWN: usize = 6;
+    let name = solution
+        .members
+        .iter()
+        .find(|m| m.index == d.member && m.model == d.model)
+        .map(|m| m.config.name())
+        .unwrap_or_default();
+    let agents: Vec<String> = d
+        .left
+        .iter()
+        .take(SHOWN)
+        .map(|a| {
+            format!(
+                "agent {} at row {}, col {}, {} from its goal{}",
+                a.agent,
+                a.at[0],
+                a.at[1],
+                a.distance,
+                if a.walled_in { ", walled in" } else { "" }
+            )
+        })
+        .collect();
+    let more = d.left.len().saturating_sub(SHOWN);
+    format!(
+        "  diagnosis: closest member {} ({name}{}) ends with {} agent(s) off goal, {} walled in (every way to the goal crosses an agent parked on its own): {}{}",
+        d.member,
+        match solution.models.get(d.model) {
+            Some(path) => format!(", model {path}"),
+            None => String::new(),
+        },
+        d.left.len(),
+        d.walled_in(),
+        agents.join("; "),
+        if more > 0 { format!("; {more} more in --out") } else { String::new() }
+    )
 }
 
 /// `--time-limit SECONDS` as a duration (positive and finite).

@@ -11,6 +11,12 @@ pub const UNREACHABLE: u32 = u32::MAX;
 /// BFS distances from `goal` to every cell, row-major. Obstacles and cells in other components are
 /// [`UNREACHABLE`]. A blocked goal still gets distance 0 but spreads nowhere.
 pub fn bfs_distances(grid: &Grid, goal: Pos) -> Vec<u32> {
+    bfs_distances_avoiding(grid, goal, &[])
+}
+
+/// [`bfs_distances`] with the cells flagged in `avoid` (row-major; shorter slices leave the rest
+/// open) treated as obstacles too, e.g. the cells of agents that stay where they are.
+pub fn bfs_distances_avoiding(grid: &Grid, goal: Pos, avoid: &[bool]) -> Vec<u32> {
     let mut dist = vec![UNREACHABLE; grid.len()];
     if !grid.in_bounds(goal) {
         return dist;
@@ -25,7 +31,10 @@ pub fn bfs_distances(grid: &Grid, goal: Pos) -> Vec<u32> {
     while let Some(i) = queue.pop_front() {
         let d = dist[i] + 1;
         grid.for_each_neighbour(i, |j| {
-            if !grid.is_blocked_at(j) && dist[j] == UNREACHABLE {
+            if !grid.is_blocked_at(j)
+                && dist[j] == UNREACHABLE
+                && !avoid.get(j).copied().unwrap_or(false)
+            {
                 dist[j] = d;
                 queue.push_back(j);
             }

@@ -1,6 +1,8 @@
 //! Solutions: the selected member's paths, the metrics users compare (makespan, sum of costs),
-//! the per-member table, and the text plan format of Kei18's mapf-visualizer.
+//! the per-member table, the diagnosis of a failure, and the text plan format of Kei18's
+//! mapf-visualizer.
 
+pub mod diagnose;
 pub mod validate;
 
 use std::fmt::Write as _;
@@ -51,6 +53,10 @@ pub struct Solution {
     #[serde(skip_serializing_if = "Vec::is_empty")]
     pub models: Vec<String>,
     pub members: Vec<MemberSummary>,
+    /// Set when no member succeeded: the agents the closest member left and why (see
+    /// [`diagnose`]); `member` is an index in `members`' numbering.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub diagnosis: Option<diagnose::Diagnosis>,
 }
 
 impl Solution {
@@ -99,6 +105,7 @@ impl Solution {
                     cut: r.cut.filter(|c| *c != Cut::TimeLimit),
                 })
                 .collect(),
+            diagnosis: None,
         }
     }
 
