@@ -70,8 +70,8 @@
 //!
 //! [`instance`] (files, generators) → [`observe`] (6×9×9 views) → [`network`] (ONNX policy) →
 //! [`strategies`] (A\*, conflict resolution, escape policy) → [`step`] (one environment step) →
-//! [`ensemble`] (members, selection) → [`solution`] (paths, validation, diagnosis) → [`record`] (step
-//! observers).
+//! [`ensemble`] (members, selection) → [`solution`] (paths, validation, diagnosis) →
+//! [`record`] (step observers).
 
 pub mod bench;
 pub mod ensemble;

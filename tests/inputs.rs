@@ -1858,18 +1858,9 @@ fn a_failed_solve_reports_the_agents_left_and_which_are_walled_in() {
     .unwrap();
     let out = dir.join("out.json");
     let model = repo("models/eph.onnx");
-    let o = bin(&[
-        "--scen",
-        s(&scen),
-        "--model",
-        s(&model),
-        "--member",
-        "1",
-        "--max-steps",
-        "1",
-        "--out",
-        s(&out),
-    ]);
+    // One member, one step: the solve fails whatever the model does.
+    let one_step = ["--model", s(&model), "--member", "1", "--max-steps", "1"];
+    let o = bin(&[&["--scen", s(&scen)][..], &one_step, &["--out", s(&out)]].concat());
     let err = String::from_utf8_lossy(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
@@ -1893,6 +1884,17 @@ fn a_failed_solve_reports_the_agents_left_and_which_are_walled_in() {
         err.contains("diagnosis: closest member 1 (") && err.contains("agent 0 at row 0, col "),
         "{err}"
     );
+    // The benchmark runner counts it: the same solve, so the same agents left.
+    let bench = dir.join("bench.json");
+    let window = ["bench", "--scen-glob", s(&scen), "--agents", "2"];
+    let o = bin(&[&window[..], &one_step, &["--out", s(&bench)]].concat());
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let b: serde_json::Value = serde_json::from_slice(&std::fs::read(&bench).unwrap()).unwrap();
+    let st = &b["settings"][0];
+    let walled = left.iter().filter(|a| a["walled_in"] == true).count();
+    assert_eq!(st["results"][0]["left"], left.len());
+    assert_eq!(st["results"][0]["walled_in"], walled);
+    assert_eq!(st["failures_walled_in"], usize::from(walled > 0));
 }
 
 /// An ensemble over several models is the union of their single-model ensembles: model by model
