@@ -537,7 +537,7 @@ impl Planner {
             chosen,
         );
         solution.selected_member = indices[chosen];
-        solution.diagnosis = diagnose(&instance.grid, &instance.goals, &runs).map(|mut d| {
+        solution.diagnosis = diagnose(problem.fields(), &instance.goals, &runs).map(|mut d| {
             (d.member, d.model) = (indices[d.member], models[d.member]);
             d
         });

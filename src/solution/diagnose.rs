@@ -7,8 +7,9 @@
 use serde::Serialize;
 
 use crate::ensemble::MemberRun;
-use crate::grid::{Grid, Pos};
-use crate::observe::distance::{bfs_distances, bfs_distances_avoiding, UNREACHABLE};
+use crate::grid::Pos;
+use crate::observe::distance::{bfs_distances_avoiding, UNREACHABLE};
+use crate::observe::GoalFields;
 
 /// One agent off its goal at the end of a member's episode.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize)]
@@ -44,7 +45,7 @@ impl Diagnosis {
 
 /// Diagnoses the run that got the most agents to their goals; None when `runs` is empty or a
 /// run succeeded (nothing to explain).
-pub fn diagnose(grid: &Grid, goals: &[Pos], runs: &[MemberRun]) -> Option<Diagnosis> {
+pub fn diagnose(fields: &GoalFields, goals: &[Pos], runs: &[MemberRun]) -> Option<Diagnosis> {
     if runs.iter().any(|r| r.success) {
         return None;
     }
@@ -59,25 +60,28 @@ pub fn diagnose(grid: &Grid, goals: &[Pos], runs: &[MemberRun]) -> Option<Diagno
         member,
         model: 0,
         arrived: run.arrived,
-        left: left_agents(grid, goals, end),
+        left: left_agents(fields, goals, end),
     })
 }
 
-/// The agents of `end` that are not on their goals, with their static distance and whether
-/// they are walled in by the agents that are.
+/// The agents of `end` that are not on their goals, with their static distance (from the
+/// instance's per-goal fields) and whether they are walled in by the agents that are.
 ///
 /// ```
+/// use std::sync::Arc;
+/// use eph::observe::GoalFields;
 /// use eph::solution::diagnose::left_agents;
 /// use eph::{Grid, Pos};
 ///
 /// // A 1×4 corridor: agent 1 is parked on its goal (0, 2) between agent 0 and agent 0's goal.
-/// let grid = Grid::open(1, 4);
 /// let goals = [Pos::new(0, 3), Pos::new(0, 2)];
-/// let left = left_agents(&grid, &goals, &[Pos::new(0, 0), Pos::new(0, 2)]);
+/// let fields = GoalFields::new(Arc::new(Grid::open(1, 4)), &goals);
+/// let left = left_agents(&fields, &goals, &[Pos::new(0, 0), Pos::new(0, 2)]);
 /// assert_eq!(left.len(), 1);
 /// assert_eq!((left[0].agent, left[0].distance, left[0].walled_in), (0, 3, true));
 /// ```
-pub fn left_agents(grid: &Grid, goals: &[Pos], end: &[Pos]) -> Vec<LeftAgent> {
+pub fn left_agents(fields: &GoalFields, goals: &[Pos], end: &[Pos]) -> Vec<LeftAgent> {
+    let grid = fields.grid();
     let mut parked = vec![false; grid.len()];
     for (p, g) in end.iter().zip(goals) {
         if p == g && grid.in_bounds(*p) {
@@ -89,7 +93,7 @@ pub fn left_agents(grid: &Grid, goals: &[Pos], end: &[Pos]) -> Vec<LeftAgent> {
         .enumerate()
         .filter(|(_, (p, g))| p != g)
         .map(|(agent, (&p, &g))| {
-            let d = bfs_distances(grid, g)[grid.index(p)];
+            let d = fields.distance(agent, p);
             let around = bfs_distances_avoiding(grid, g, &parked)[grid.index(p)];
             LeftAgent {
                 agent,
@@ -104,7 +108,10 @@ pub fn left_agents(grid: &Grid, goals: &[Pos], end: &[Pos]) -> Vec<LeftAgent> {
 
 #[cfg(test)]
 mod tests {
+    use std::sync::Arc;
+
     use super::*;
+    use crate::grid::Grid;
 
     fn run(success: bool, end: Vec<Pos>, goals: &[Pos]) -> MemberRun {
         let arrived = end.iter().zip(goals).filter(|(p, g)| p == g).count();
@@ -137,12 +144,12 @@ mod tests {
 
     #[test]
     fn the_agent_behind_a_parked_one_is_walled_in_and_an_open_one_is_not() {
-        let grid = pocket();
         // Agent 0's goal is the pocket (1,0); agent 1 is parked at its entrance (1,1); agent 2
         // is off goal in the open part, with an open way there.
         let goals = [Pos::new(1, 0), Pos::new(1, 1), Pos::new(0, 4)];
+        let fields = GoalFields::new(Arc::new(pocket()), &goals);
         let end = [Pos::new(1, 3), Pos::new(1, 1), Pos::new(2, 3)];
-        let left = left_agents(&grid, &goals, &end);
+        let left = left_agents(&fields, &goals, &end);
         assert_eq!(left.len(), 2);
         assert_eq!(
             (left[0].agent, left[0].distance, left[0].walled_in),
@@ -154,26 +161,26 @@ mod tests {
         );
         // Off its goal, agent 1 no longer walls anyone in.
         let end = [Pos::new(1, 3), Pos::new(0, 3), Pos::new(2, 3)];
-        let left = left_agents(&grid, &goals, &end);
+        let left = left_agents(&fields, &goals, &end);
         assert_eq!(left.len(), 3);
         assert!(left.iter().all(|a| !a.walled_in));
     }
 
     #[test]
     fn the_run_with_most_agents_home_is_diagnosed_and_successes_need_none() {
-        let grid = pocket();
         let goals = [Pos::new(1, 0), Pos::new(1, 1)];
+        let fields = GoalFields::new(Arc::new(pocket()), &goals);
         let none_home = run(false, vec![Pos::new(1, 3), Pos::new(1, 4)], &goals);
         let one_home = run(false, vec![Pos::new(1, 3), Pos::new(1, 1)], &goals);
         let d = diagnose(
-            &grid,
+            &fields,
             &goals,
             &[none_home.clone(), one_home.clone(), one_home.clone()],
         )
         .expect("every run failed");
         assert_eq!((d.member, d.arrived, d.walled_in()), (1, 1, 1));
         let solved = run(true, vec![Pos::new(1, 0), Pos::new(1, 1)], &goals);
-        assert_eq!(diagnose(&grid, &goals, &[one_home, solved]), None);
-        assert_eq!(diagnose(&grid, &goals, &[]), None);
+        assert_eq!(diagnose(&fields, &goals, &[one_home, solved]), None);
+        assert_eq!(diagnose(&fields, &goals, &[]), None);
     }
 }
