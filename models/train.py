@@ -28,6 +28,10 @@ label because the expert's search failed there. Loss per agent:
     Several priorities solve different instances, so the end product is a *set* of exports (up to
     --models, chosen greedily on the same validation instances) and a `.models` list that the
     engine runs as one ensemble: the lowest makespan over all of them.
+
+The engine is built once with `cargo build --release` (the default features, Rerun included); set
+EPH_TRAIN_ENGINE to an eph-solve binary to use that one instead, e.g. one built with
+--no-default-features while iterating.
 """
 
 from __future__ import annotations
@@ -261,6 +265,8 @@ def engine(work: str | None = None) -> str:
     """The engine binary: built once (release, the README's build) and copied into the working
     folder, so that rebuilding the repository mid-run cannot change a later round."""
     global ENGINE
+    if ENGINE is None and os.environ.get("EPH_TRAIN_ENGINE"):
+        ENGINE = os.environ["EPH_TRAIN_ENGINE"]
     if ENGINE is None:
         subprocess.run(["cargo", "build", "--release", "--bin", "eph-solve"],
                        cwd=REPO, check=True)
@@ -274,7 +280,7 @@ def engine(work: str | None = None) -> str:
 
 
 def run_collect(model, out, seed, first, episodes, expert_share, max_agents, max_nodes, threads, pockets=0.0,
-                fresh_ties=False):
+                fresh_ties=False, make_way_first=False):
     if os.path.exists(out):
         shutil.rmtree(out)
     cmd = [engine(), "collect", "--model", model, "--out", out, "--seed", str(seed), "--first", str(first),
@@ -284,6 +290,8 @@ def run_collect(model, out, seed, first, episodes, expert_share, max_agents, max
         cmd += ["--pockets", str(pockets)]
     if fresh_ties:
         cmd += ["--fresh-ties"]
+    if make_way_first:
+        cmd += ["--make-way-first"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"error: {' '.join(cmd)} failed ({r.returncode}):\n{r.stderr}")
@@ -293,7 +301,8 @@ def run_collect(model, out, seed, first, episodes, expert_share, max_agents, max
 INTERMEDIATE_META = {"eph.exporter": "models/train.py (intermediate)", "eph.contract_version": "1"}
 
 
-def collect_round(net, args, torch, log, name, model_file, data_dir, first, episodes, share, pockets, fresh_ties):
+def collect_round(net, args, torch, log, name, model_file, data_dir, first, episodes, share, pockets, fresh_ties,
+                  make_way_first=False):
     """Exports the current weights, collects one round with them and checks the training forward pass
     against the Q-values the engine recorded. Returns the round and its history entry."""
     model = os.path.join(args.work, model_file)
@@ -301,7 +310,7 @@ def collect_round(net, args, torch, log, name, model_file, data_dir, first, epis
     out = os.path.join(args.work, data_dir)
     t0 = time.time()
     info = run_collect(model, out, args.seed, first, episodes, share, args.max_agents, args.max_nodes,
-                       args.threads, pockets, fresh_ties)
+                       args.threads, pockets, fresh_ties, make_way_first)
     rnd = Round(out)
     dev = check_forward(net, rnd, torch)
     eps = [json.loads(line) for line in open(os.path.join(out, "episodes.jsonl"))]
@@ -567,6 +576,16 @@ def main(argv=None) -> int:
                     help="pocket stage: DAgger episodes (--expert-share of them expert-driven)")
     ap.add_argument("--pocket-steps", type=int, default=800, help="pocket stage: optimizer steps")
     ap.add_argument("--pocket-lr", type=float, default=2e-4, help="pocket stage: peak learning rate")
+    ap.add_argument("--pocket-rounds", type=int, default=1, metavar="R",
+                    help="pocket stage: after its training, R-1 more DAgger rounds with the stage's model, each "
+                         "followed by --pocket-more-steps on all its rounds (1: the shipped run)")
+    ap.add_argument("--pocket-more-steps", type=int, default=800, metavar="N",
+                    help="pocket stage: optimizer steps after each of those rounds (fresh Adam each)")
+    ap.add_argument("--pocket-way-weight", type=float, default=1.0, metavar="W",
+                    help="pocket stage: weight of the making-way states (see `making_way`) in those rounds")
+    ap.add_argument("--make-way-first", action="store_true",
+                    help="pocket stage: label an agent to wait while a parked agent steps out of its way "
+                         "(eph-solve collect --make-way-first; off: the shipped run)")
     ap.add_argument("--first", type=int, default=0, metavar="I",
                     help="first episode index of the run (a fine-tune on fresh episodes starts past the "
                          "shipped run's 2250)")
@@ -718,17 +737,34 @@ def pocket_stage(net, args, first: int, history, log, torch):
     opt = torch.optim.Adam(net.parameters(), lr=args.pocket_lr)
     lr_at = warm_cosine(args.pocket_lr, 100, args.pocket_steps)
     rounds = []
-    for k, (episodes, share) in enumerate(((args.pocket_episodes0, 1.0), (args.pocket_episodes, args.expert_share))):
+
+    def collect(k, episodes, share):
         rnd, entry = collect_round(net, args, torch, log, f"pocket stage {k}", f"pocket{k}-in.onnx", f"pocket{k}",
-                                   first, episodes, share, args.pocket_share, True)
-        first += episodes
+                                   first, episodes, share, args.pocket_share, True, args.make_way_first)
         entry["round"] = f"pocket{k}"
         history.append(entry)
         rounds.append(rnd)
+        return episodes
+
+    for k, (episodes, share) in enumerate(((args.pocket_episodes0, 1.0), (args.pocket_episodes, args.expert_share))):
+        first += collect(k, episodes, share)
     t0 = time.time()
     log(f"pocket stage: {args.pocket_steps} steps on its {len(rounds)} rounds, lr {args.pocket_lr:g}")
     train_round(net, opt, rounds, rng, torch, args, args.pocket_steps, lr_at, 0, log)
     log(f"pocket stage: trained {args.pocket_steps} steps in {time.time() - t0:.0f} s")
+    # Further DAgger rounds with the stage's own model: the stage's first rounds were collected with
+    # the model before it, so only these hold the states (and communication masks) of the model
+    # that has learned to make way.
+    for k in range(2, args.pocket_rounds + 1):
+        first += collect(k, args.pocket_episodes, args.expert_share)
+        steps = args.pocket_more_steps
+        opt = torch.optim.Adam(net.parameters(), lr=args.pocket_lr)
+        lr_at = warm_cosine(args.pocket_lr, 50, steps)
+        t0 = time.time()
+        log(f"pocket stage: {steps} steps on its {len(rounds)} rounds, making-way states "
+            f"x{args.pocket_way_weight:g}, lr {args.pocket_lr:g}")
+        train_round(net, opt, rounds, rng, torch, args, steps, lr_at, 0, log, 1.0, args.pocket_way_weight)
+        log(f"pocket stage: trained {steps} steps in {time.time() - t0:.0f} s")
     return history
 
 

@@ -42,6 +42,11 @@ pub struct CollectArgs {
     /// fewer failed searches where a parked agent must make way (see the model card).
     #[arg(long)]
     pub fresh_ties: bool,
+    /// Where the expert's plan moves an agent into the cell a parked agent (one on its goal) is
+    /// leaving, label it to wait one step instead, so the parked agent makes way first. Its
+    /// label then depends on the parked agent, which lets the communication mask pair them.
+    #[arg(long)]
+    pub make_way_first: bool,
     /// Worker threads [default: all cores].
     #[arg(long, value_name = "T")]
     pub threads: Option<usize>,
@@ -77,6 +82,7 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         max_nodes: args.max_nodes,
         pockets: args.pockets,
         fresh_ties: args.fresh_ties,
+        make_way_first: args.make_way_first,
     };
     let mut writer = Writer::create(&args.out)?;
     let started = std::time::Instant::now();
@@ -100,6 +106,7 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         "max_agents": args.max_agents,
         "expert_share": args.expert_share,
         "max_nodes": args.max_nodes,
+        "make_way_first": args.make_way_first,
         "hidden": net.hidden_size(),
         "samples": writer.samples,
         "labelled": writer.labelled,

@@ -4,6 +4,11 @@
 //! rollout follows it (the remaining plan is still a valid plan from the state reached), so a
 //! policy that imitates well needs few searches. The search is limited by node count, not by
 //! time, so labels are reproducible.
+//!
+//! Optionally ([`Labeller::make_way_first`]) an agent that the plan moves into the cell of an
+//! agent stepping off its goal is labelled to wait instead: the parked agent makes way first.
+
+use std::collections::HashMap;
 
 use crate::expert::lacam::{lacam, Limits};
 use crate::grid::{Action, Grid, Pos};
@@ -21,6 +26,7 @@ pub struct Label<'a> {
 pub struct Labeller {
     max_nodes: usize,
     fresh_ties: bool,
+    make_way_first: bool,
     seed: u64,
     plan: Vec<Vec<Pos>>,
     /// Per agent, the first plan index from which it stays on its goal.
@@ -39,6 +45,7 @@ impl Labeller {
         Labeller {
             max_nodes,
             fresh_ties,
+            make_way_first: false,
             seed,
             plan: Vec::new(),
             arrival: Vec::new(),
@@ -48,6 +55,18 @@ impl Labeller {
             searches: 0,
             failures: 0,
         }
+    }
+
+    /// Labels an agent that the plan moves into the cell a parked agent is leaving (and whoever
+    /// follows it) to wait for one step, see [`make_way_first`]. Its label then depends on the
+    /// parked agent being there: that is what lets the network's leave-one-out mask pair the
+    /// two and carry the request to the parked agent. The waiting joint step leaves the plan, so
+    /// an expert-driven episode replans from the state it reaches; the others keep their plan's
+    /// labels (splitting the plan instead would hold the whole team for a step, and label every
+    /// agent not involved to stay).
+    pub fn make_way_first(mut self, on: bool) -> Labeller {
+        self.make_way_first = on;
+        self
     }
 
     /// The expert's labels at `pos`, or `None` when the search gave up.
@@ -90,6 +109,16 @@ impl Labeller {
         let at = self.at as u32;
         self.ctg
             .extend(self.arrival.iter().map(|&t| t.saturating_sub(at)));
+        if self.make_way_first {
+            if let Some(mid) = make_way_first(now, next, goals) {
+                for (i, (m, n)) in mid.iter().zip(next).enumerate() {
+                    if m != n {
+                        self.actions[i] = Action::Stay;
+                        self.ctg[i] += 1;
+                    }
+                }
+            }
+        }
         Some(Label {
             actions: &self.actions,
             cost_to_go: &self.ctg,
@@ -104,5 +133,124 @@ impl Labeller {
         }
         self.plan = plan;
         self.at = 0;
+    }
+}
+
+/// The valid joint step `now -> next` with no agent entering a cell in the same step as a parked
+/// agent (one on its goal in `now`) leaves it: the configuration reached if those agents wait.
+///
+/// The agents that wait are those entering a parked agent's cell, and then, transitively, those
+/// entering the cell of an agent that waits, so the result is again a valid joint step (and from
+/// it the waiting agents' own moves are one too). `None` when nothing has to wait, or when
+/// everyone that moves would (a rotation through a parked agent): waiting would make no progress.
+pub fn make_way_first(now: &[Pos], next: &[Pos], goals: &[Pos]) -> Option<Vec<Pos>> {
+    let at: HashMap<Pos, usize> = now.iter().enumerate().map(|(i, &p)| (p, i)).collect();
+    let entering: HashMap<Pos, usize> = (0..now.len())
+        .filter(|&i| next[i] != now[i])
+        .map(|i| (next[i], i))
+        .collect();
+    let mut wait = vec![false; now.len()];
+    let mut todo: Vec<usize> = Vec::new();
+    for (&cell, &a) in &entering {
+        if let Some(&b) = at.get(&cell) {
+            if b != a && now[b] == goals[b] {
+                wait[a] = true;
+                todo.push(a);
+            }
+        }
+    }
+    if todo.is_empty() {
+        return None;
+    }
+    while let Some(w) = todo.pop() {
+        if let Some(&x) = entering.get(&now[w]) {
+            if !wait[x] {
+                wait[x] = true;
+                todo.push(x);
+            }
+        }
+    }
+    let mid: Vec<Pos> = (0..now.len())
+        .map(|i| if wait[i] { now[i] } else { next[i] })
+        .collect();
+    (mid != now).then_some(mid)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A corridor: agent 0 at (0,1) heads right into (0,2), where agent 1 is parked on its goal
+    /// and steps down into a side cell; agent 2 follows agent 0. Agents 0 and 2 wait while agent 1
+    /// leaves; from there their own moves are a valid step too.
+    #[test]
+    fn the_agent_behind_a_parked_one_waits_one_step() {
+        let p = Pos::new;
+        let now = [p(0, 1), p(0, 2), p(0, 0)];
+        let next = [p(0, 2), p(1, 2), p(0, 1)];
+        let goals = [p(0, 5), p(0, 2), p(0, 5)];
+        let mid = make_way_first(&now, &next, &goals).expect("agent 0 follows a parked agent");
+        assert_eq!(mid, vec![p(0, 1), p(1, 2), p(0, 0)]);
+        // Not parked: an ordinary following move is left alone.
+        let goals = [p(0, 5), p(3, 3), p(0, 5)];
+        assert_eq!(make_way_first(&now, &next, &goals), None);
+        // A rotation through a parked agent cannot be split.
+        let now = [p(0, 0), p(0, 1), p(1, 1), p(1, 0)];
+        let next = [p(0, 1), p(1, 1), p(1, 0), p(0, 0)];
+        let goals = [p(5, 5), p(0, 1), p(5, 5), p(5, 5)];
+        assert_eq!(make_way_first(&now, &next, &goals), None);
+    }
+
+    /// Along expert-driven pocket episodes, the make-way-first labels differ from the plain ones
+    /// only by moves turned into waits, always form a valid joint step, and never move an agent
+    /// into a cell that a parked agent is leaving.
+    #[test]
+    fn make_way_first_labels_are_the_plans_with_waits_and_stay_valid() {
+        let mut waits = 0;
+        for index in 2250..2260 {
+            let (_, inst, _) = crate::imitation::sampler::episode(0, index, 16, 1.0).unwrap();
+            let fields = GoalFields::new(inst.grid.clone(), &inst.goals);
+            let mut plain = Labeller::new(5000, true, index);
+            let mut first = Labeller::new(5000, true, index).make_way_first(true);
+            let mut pos = inst.starts.clone();
+            for _ in 0..200 {
+                if pos == inst.goals {
+                    break;
+                }
+                let Some(a) = plain.label(&inst.grid, &fields, &pos, &inst.goals) else {
+                    break;
+                };
+                let a = a.actions.to_vec();
+                let Some(b) = first.label(&inst.grid, &fields, &pos, &inst.goals) else {
+                    break;
+                };
+                let b = b.actions.to_vec();
+                let next: Vec<Pos> = pos.iter().zip(&b).map(|(p, &x)| p.step(x)).collect();
+                for i in 0..pos.len() {
+                    if a[i] != b[i] {
+                        assert_eq!(b[i], Action::Stay, "episode {index}: only waits are added");
+                        waits += 1;
+                    }
+                    assert!(inst.grid.is_free(next[i]));
+                    for j in 0..pos.len() {
+                        if i == j {
+                            continue;
+                        }
+                        assert_ne!(next[i], next[j], "episode {index}: vertex conflict");
+                        assert!(!(next[i] == pos[j] && next[j] == pos[i]), "swap");
+                        let parked_leaves = pos[j] == inst.goals[j] && next[j] != pos[j];
+                        assert!(
+                            !(next[i] == pos[j] && parked_leaves),
+                            "follows a parked agent"
+                        );
+                    }
+                }
+                pos = next;
+            }
+        }
+        assert!(
+            waits > 0,
+            "no plan step needed a parked agent to make way first"
+        );
     }
 }

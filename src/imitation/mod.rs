@@ -58,6 +58,9 @@ pub struct CollectOptions {
     /// Fraction of episodes whose goals are rewritten into dead-end pockets
     /// ([`pockets::make_pockets`]); 0 draws exactly the episodes of earlier runs.
     pub pockets: f64,
+    /// Label agents to wait while a parked agent steps out of their way
+    /// ([`label::Labeller::make_way_first`]).
+    pub make_way_first: bool,
 }
 
 /// One line of `episodes.jsonl`.
@@ -217,7 +220,8 @@ fn run_episode(
     } else {
         Driver::Policy
     };
-    let mut labeller = Labeller::new(options.max_nodes, options.fresh_ties, options.seed ^ index);
+    let mut labeller = Labeller::new(options.max_nodes, options.fresh_ties, options.seed ^ index)
+        .make_way_first(options.make_way_first);
     let mut eval = Evaluator::new(net.clone());
     let mut data = EpisodeData::default();
     let mut rec = Recorder {
