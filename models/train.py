@@ -579,10 +579,12 @@ def main(argv=None) -> int:
     ap.add_argument("--pocket-rounds", type=int, default=1, metavar="R",
                     help="pocket stage: after its training, R-1 more DAgger rounds with the stage's model, each "
                          "followed by --pocket-more-steps on all its rounds (1: the shipped run)")
-    ap.add_argument("--pocket-more-steps", type=int, default=800, metavar="N",
-                    help="pocket stage: optimizer steps after each of those rounds (fresh Adam each)")
-    ap.add_argument("--pocket-way-weight", type=float, default=1.0, metavar="W",
-                    help="pocket stage: weight of the making-way states (see `making_way`) in those rounds")
+    ap.add_argument("--pocket-more-steps", default="800", metavar="N[,N...]",
+                    help="pocket stage: optimizer steps after each of those rounds (fresh Adam each; a list gives "
+                         "one value per round, the last repeating)")
+    ap.add_argument("--pocket-way-weight", default="1", metavar="W[,W...]",
+                    help="pocket stage: weight of the making-way states (see `making_way`) in those rounds "
+                         "(a list as for --pocket-more-steps)")
     ap.add_argument("--make-way-first", action="store_true",
                     help="pocket stage: label an agent to wait while a parked agent steps out of its way "
                          "(eph-solve collect --make-way-first; off: the shipped run)")
@@ -620,6 +622,14 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.models < 1:
         ap.error("--models must be at least 1")
+    per_round_flags = (("--pocket-more-steps", args.pocket_more_steps),
+                       ("--pocket-way-weight", args.pocket_way_weight))
+    for flag, value in per_round_flags:
+        try:
+            if any(float(x) < 0 for x in value.split(",")):
+                raise ValueError
+        except ValueError:
+            ap.error(f"{flag} {value!r}: give non-negative numbers separated by commas, e.g. 400,800")
     if args.priority:
         try:
             sign, scale = (float(x) for x in args.priority.split(","))
@@ -757,15 +767,22 @@ def pocket_stage(net, args, first: int, history, log, torch):
     # that has learned to make way.
     for k in range(2, args.pocket_rounds + 1):
         first += collect(k, args.pocket_episodes, args.expert_share)
-        steps = args.pocket_more_steps
+        steps = int(per_round(args.pocket_more_steps, k - 2))
+        way = per_round(args.pocket_way_weight, k - 2)
         opt = torch.optim.Adam(net.parameters(), lr=args.pocket_lr)
         lr_at = warm_cosine(args.pocket_lr, 50, steps)
         t0 = time.time()
         log(f"pocket stage: {steps} steps on its {len(rounds)} rounds, making-way states "
-            f"x{args.pocket_way_weight:g}, lr {args.pocket_lr:g}")
-        train_round(net, opt, rounds, rng, torch, args, steps, lr_at, 0, log, 1.0, args.pocket_way_weight)
+            f"x{way:g}, lr {args.pocket_lr:g}")
+        train_round(net, opt, rounds, rng, torch, args, steps, lr_at, 0, log, 1.0, way)
         log(f"pocket stage: trained {steps} steps in {time.time() - t0:.0f} s")
     return history
+
+
+def per_round(values: str, k: int) -> float:
+    """The k-th entry of a comma-separated per-round list; the last one repeats."""
+    items = [float(x) for x in values.split(",")]
+    return items[min(k, len(items) - 1)]
 
 
 def variant_path(out: str, sign: float, scale: float) -> str:
