@@ -579,10 +579,10 @@ def main(argv=None) -> int:
     ap.add_argument("--pocket-rounds", type=int, default=1, metavar="R",
                     help="pocket stage: after its training, R-1 more DAgger rounds with the stage's model, each "
                          "followed by --pocket-more-steps on all its rounds (1: the shipped run)")
-    ap.add_argument("--pocket-more-steps", default="800", metavar="N[,N...]",
+    ap.add_argument("--pocket-more-steps", type=per_round_list, default=[800.0], metavar="N[,N...]",
                     help="pocket stage: optimizer steps after each of those rounds (fresh Adam each; a list gives "
                          "one value per round, the last repeating)")
-    ap.add_argument("--pocket-way-weight", default="1", metavar="W[,W...]",
+    ap.add_argument("--pocket-way-weight", type=per_round_list, default=[1.0], metavar="W[,W...]",
                     help="pocket stage: weight of the making-way states (see `making_way`) in those rounds "
                          "(a list as for --pocket-more-steps)")
     ap.add_argument("--make-way-first", action="store_true",
@@ -622,14 +622,6 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.models < 1:
         ap.error("--models must be at least 1")
-    per_round_flags = (("--pocket-more-steps", args.pocket_more_steps),
-                       ("--pocket-way-weight", args.pocket_way_weight))
-    for flag, value in per_round_flags:
-        try:
-            if any(float(x) < 0 for x in value.split(",")):
-                raise ValueError
-        except ValueError:
-            ap.error(f"{flag} {value!r}: give non-negative numbers separated by commas, e.g. 400,800")
     if args.priority:
         try:
             sign, scale = (float(x) for x in args.priority.split(","))
@@ -779,9 +771,19 @@ def pocket_stage(net, args, first: int, history, log, torch):
     return history
 
 
-def per_round(values: str, k: int) -> float:
-    """The k-th entry of a comma-separated per-round list; the last one repeats."""
-    items = [float(x) for x in values.split(",")]
+def per_round_list(text: str) -> list[float]:
+    """argparse type of the per-round flags: non-negative numbers separated by commas."""
+    try:
+        items = [float(x) for x in text.split(",")]
+    except ValueError:
+        items = []
+    if not items or min(items) < 0:
+        raise argparse.ArgumentTypeError(f"{text!r}: give non-negative numbers separated by commas, e.g. 400,800")
+    return items
+
+
+def per_round(items: list[float], k: int) -> float:
+    """The k-th entry of a per-round list; the last one repeats."""
     return items[min(k, len(items) - 1)]
 
 

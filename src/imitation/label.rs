@@ -202,10 +202,11 @@ mod tests {
     }
 
     /// Along expert-driven pocket episodes, the make-way-first labels differ from the plain ones
-    /// only by moves turned into waits, always form a valid joint step, and never move an agent
-    /// into a cell that a parked agent is leaving.
+    /// only by moves turned into waits, always form a valid joint step (checked by the plan
+    /// validator), and never move an agent into a cell that a parked agent is leaving.
     #[test]
     fn make_way_first_labels_are_the_plans_with_waits_and_stay_valid() {
+        use crate::solution::{agent_paths, validate::validate};
         let mut waits = 0;
         for index in 2250..2260 {
             let (_, inst, _) = crate::imitation::sampler::episode(0, index, 16, 1.0).unwrap();
@@ -213,6 +214,7 @@ mod tests {
             let mut plain = Labeller::new(5000, true, index);
             let mut first = Labeller::new(5000, true, index).make_way_first(true);
             let mut pos = inst.starts.clone();
+            let mut trajectory = vec![pos.clone()];
             for _ in 0..200 {
                 if pos == inst.goals {
                     break;
@@ -231,22 +233,20 @@ mod tests {
                         assert_eq!(b[i], Action::Stay, "episode {index}: only waits are added");
                         waits += 1;
                     }
-                    assert!(inst.grid.is_free(next[i]));
                     for j in 0..pos.len() {
-                        if i == j {
-                            continue;
-                        }
-                        assert_ne!(next[i], next[j], "episode {index}: vertex conflict");
-                        assert!(!(next[i] == pos[j] && next[j] == pos[i]), "swap");
                         let parked_leaves = pos[j] == inst.goals[j] && next[j] != pos[j];
                         assert!(
-                            !(next[i] == pos[j] && parked_leaves),
-                            "follows a parked agent"
+                            i == j || !(next[i] == pos[j] && parked_leaves),
+                            "episode {index}: agent {i} follows parked agent {j}"
                         );
                     }
                 }
+                trajectory.push(next.clone());
                 pos = next;
             }
+            let paths = agent_paths(&trajectory);
+            validate(&inst.grid, &inst.starts, &inst.goals, &paths, false)
+                .unwrap_or_else(|v| panic!("episode {index}: {v}"));
         }
         assert!(
             waits > 0,
