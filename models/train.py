@@ -825,18 +825,18 @@ def finish(net, args, history, started, log, torch) -> int:
         json.dump({"args": vars(args), "rounds": history, "priority": {"sign": sign, "scale": scale,
                    "validation": table, "set": chosen, "set_steps": steps},
                    "seconds": time.time() - started}, f, indent=1)
-    export(ckpt, args.out)
-    files = [args.out]
-    # The other priorities: the first export's checkpoint with its state head rescaled (exact for
-    # these factors, and re-checkable from that one checkpoint); from the raw weights if the first
-    # priority zeroed the head.
+    # Every file of the list is one checkpoint with its state head rescaled (exact for these
+    # factors), so that checkpoint alone re-derives the list (it is what models/eph.pth holds and
+    # CI's --rebuild reads): the first priority's own, unless that priority zeroes the head, which
+    # no factor can undo; then the raw weights.
     if sign * scale != 0:
         base, base_factor = ckpt, sign * scale
     else:
         base, base_factor = os.path.join(args.work, "raw.pth"), 1.0
         torch.save(net.state_dict(), base)
-    for a, b in chosen[1:]:
-        files.append(variant_path(args.out, a, b))
+    files = []
+    for a, b in chosen:
+        files.append(args.out if not files else variant_path(args.out, a, b))
         export(base, files[-1], a * b / base_factor)
     listing = list_path(args.out)
     with open(listing, "w") as f:
@@ -844,7 +844,7 @@ def finish(net, args, history, started, log, torch) -> int:
                 "# models/README.md); eph-solve runs its ensemble on each, lowest makespan wins.\n")
         for path in files:
             f.write(os.path.relpath(path, os.path.dirname(os.path.abspath(listing))) + "\n")
-    log(f"done in {time.time() - started:.0f} s; checkpoint {ckpt}, models {' '.join(files)}, list {listing}")
+    log(f"done in {time.time() - started:.0f} s; checkpoint {base}, models {' '.join(files)}, list {listing}")
     return 0
 
 
