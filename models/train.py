@@ -819,32 +819,28 @@ def finish(net, args, history, started, log, torch) -> int:
         log(f"chosen: sign {sign:+.0f} scale {scale:g}")
         chosen, steps = select_set((sign, scale), outcomes, validation_families(args), args.models, log)
         log("chosen set: " + " ".join(f"{a:+.0f}x{b:g}" for a, b in chosen))
+    # Every file of the list is one checkpoint with its state head rescaled (exact for these
+    # factors), so that checkpoint alone re-derives the list (it is what models/eph.pth holds and
+    # CI's --rebuild reads). It carries the first priority, unless that priority zeroes the head,
+    # which no factor can undo: then it keeps the head as trained.
+    base_factor = sign * scale if sign * scale != 0 else 1.0
     ckpt = os.path.join(args.work, "final.pth")
-    torch.save({k: torch.from_numpy(v) for k, v in state_dict_np(net, sign, scale).items()}, ckpt)
+    torch.save({k: torch.from_numpy(v) for k, v in state_dict_np(net, base_factor).items()}, ckpt)
     with open(os.path.join(args.work, "history.json"), "w") as f:
         json.dump({"args": vars(args), "rounds": history, "priority": {"sign": sign, "scale": scale,
                    "validation": table, "set": chosen, "set_steps": steps},
                    "seconds": time.time() - started}, f, indent=1)
-    # Every file of the list is one checkpoint with its state head rescaled (exact for these
-    # factors), so that checkpoint alone re-derives the list (it is what models/eph.pth holds and
-    # CI's --rebuild reads): the first priority's own, unless that priority zeroes the head, which
-    # no factor can undo; then the raw weights.
-    if sign * scale != 0:
-        base, base_factor = ckpt, sign * scale
-    else:
-        base, base_factor = os.path.join(args.work, "raw.pth"), 1.0
-        torch.save(net.state_dict(), base)
     files = []
-    for a, b in chosen:
-        files.append(args.out if not files else variant_path(args.out, a, b))
-        export(base, files[-1], a * b / base_factor)
+    for k, (a, b) in enumerate(chosen):
+        files.append(args.out if k == 0 else variant_path(args.out, a, b))
+        export(ckpt, files[-1], a * b / base_factor)
     listing = list_path(args.out)
     with open(listing, "w") as f:
         f.write("# One network, exported with the conflict priorities models/train.py chose (see\n"
                 "# models/README.md); eph-solve runs its ensemble on each, lowest makespan wins.\n")
         for path in files:
             f.write(os.path.relpath(path, os.path.dirname(os.path.abspath(listing))) + "\n")
-    log(f"done in {time.time() - started:.0f} s; checkpoint {base}, models {' '.join(files)}, list {listing}")
+    log(f"done in {time.time() - started:.0f} s; checkpoint {ckpt}, models {' '.join(files)}, list {listing}")
     return 0
 
 
