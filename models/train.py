@@ -28,6 +28,9 @@ label because the expert's search failed there. Loss per agent:
     Several priorities solve different instances, so the end product is a *set* of exports (up to
     --models, chosen greedily on the same validation instances) and a `.models` list that the
     engine runs as one ensemble: the lowest makespan over all of them.
+The pocket stage's further DAgger rounds (--pocket-rounds) solve more congested instances; the
+network after its first training keeps some structured-map instances shorter. Both are shipped
+(--ship-rounds), each with its own priority set, in the one list.
 
 The engine is built once with `cargo build --release` (the default features, Rerun included); set
 EPH_TRAIN_ENGINE to an eph-solve binary to use that one instead, e.g. one built with
@@ -398,7 +401,7 @@ def bench(model: str, glob: str, agents: int, threads: int, out: str, per_model:
         return json.load(f)["settings"][0]
 
 
-def select_priority(net, work: str, args, log):
+def select_priority(net, out_dir: str, args, log):
     """Scores every PRIORITY_GRID entry with the full ensemble on the validation instances. The
     congested family decides first, then the mean success rate of the others, then the mean EL/LB
     over all families. Why that order: at 48 agents almost every priority solves the light families,
@@ -410,19 +413,19 @@ def select_priority(net, work: str, args, log):
     shared network once for all of them and reports each priority's own results, exactly those
     of a run of that priority alone."""
     families = validation_families(args)
-    val = validation_set(work, families)
+    val = validation_set(args.work, families)
     light = [n for n, *_ in families if n != CONGESTED]
     best = None
     results = []
     outcomes = {}
     models = []
     for sign, scale in PRIORITY_GRID:
-        models.append(os.path.join(work, f"priority{sign:+.0f}x{scale:g}.onnx"))
+        models.append(os.path.join(out_dir, f"priority{sign:+.0f}x{scale:g}.onnx"))
         write_onnx(net, models[-1], {"eph.contract_version": "1"}, sign, scale)
     per = {}
     for name, _, agents, _ in families:
         st = bench(",".join(models), os.path.join(val, f"{name}-*.scen"), agents, args.threads,
-                   os.path.join(work, f"val-{name}.json"), per_model=True)
+                   os.path.join(out_dir, f"val-{name}.json"), per_model=True)
         per[name] = st
     for k, (sign, scale) in enumerate(PRIORITY_GRID):
         row = {"sign": sign, "scale": scale}
@@ -576,15 +579,19 @@ def main(argv=None) -> int:
                     help="pocket stage: DAgger episodes (--expert-share of them expert-driven)")
     ap.add_argument("--pocket-steps", type=int, default=800, help="pocket stage: optimizer steps")
     ap.add_argument("--pocket-lr", type=float, default=2e-4, help="pocket stage: peak learning rate")
-    ap.add_argument("--pocket-rounds", type=int, default=1, metavar="R",
+    ap.add_argument("--pocket-rounds", type=int, default=3, metavar="R",
                     help="pocket stage: after its training, R-1 more DAgger rounds with the stage's model, each "
-                         "followed by --pocket-more-steps on all its rounds (1: the shipped run)")
-    ap.add_argument("--pocket-more-steps", type=per_round_list, default=[800.0], metavar="N[,N...]",
+                         "followed by --pocket-more-steps on all its rounds")
+    ap.add_argument("--pocket-more-steps", type=per_round_list, default=[400.0, 800.0], metavar="N[,N...]",
                     help="pocket stage: optimizer steps after each of those rounds (fresh Adam each; a list gives "
                          "one value per round, the last repeating)")
-    ap.add_argument("--pocket-way-weight", type=per_round_list, default=[1.0], metavar="W[,W...]",
+    ap.add_argument("--pocket-way-weight", type=per_round_list, default=[1.0, 3.0], metavar="W[,W...]",
                     help="pocket stage: weight of the making-way states (see `making_way`) in those rounds "
                          "(a list as for --pocket-more-steps)")
+    ap.add_argument("--ship-rounds", type=ship_round_list, metavar="K[,K...]",
+                    help="pocket stage: ship the network as it is after these of its trainings (1: its first, "
+                         "k: after its round k), each with its own priority choice, all in one .models list "
+                         "(default: 1 and --pocket-rounds; the first one's files are --out and its variants)")
     ap.add_argument("--make-way-first", action="store_true",
                     help="pocket stage: label an agent to wait while a parked agent steps out of its way "
                          "(eph-solve collect --make-way-first; off: the shipped run)")
@@ -596,8 +603,9 @@ def main(argv=None) -> int:
     ap.add_argument("--val-count", type=int, default=6,
                     help="validation instances per map family (families without their own instance count)")
     ap.add_argument("--out", default=os.path.join(REPO, "models", "eph.onnx"))
-    ap.add_argument("--finish", metavar="CKPT", help="skip training: take this trained state_dict through the "
-                                                   "priority choice and the export (resumes a run)")
+    ap.add_argument("--finish", metavar="CKPT[,CKPT...]",
+                    help="skip training: take these trained state_dicts (one network each, as the stage's "
+                         "pocket{K}.pth for the --ship-rounds K) through the priority choice and the export")
     ap.add_argument("--init", metavar="CKPT", help="start from this state_dict instead of random weights "
                                                 "(fine-tuning; a fresh optimizer and learning-rate schedule)")
     ap.add_argument("--keep-data", type=int, default=0, metavar="R",
@@ -622,6 +630,16 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     if args.models < 1:
         ap.error("--models must be at least 1")
+    if args.pocket_rounds < 1:
+        ap.error("--pocket-rounds must be at least 1")
+    if args.ship_rounds is None:
+        args.ship_rounds = sorted({1, args.pocket_rounds})
+    if max(args.ship_rounds) > args.pocket_rounds:
+        ap.error(f"--ship-rounds {max(args.ship_rounds)} is past --pocket-rounds {args.pocket_rounds}")
+    finish_from = args.finish.split(",") if args.finish else []
+    if len(finish_from) > 1 and len(finish_from) != len(args.ship_rounds):
+        ap.error(f"--finish names {len(finish_from)} checkpoints but --ship-rounds {len(args.ship_rounds)} "
+                 f"rounds: give one round per checkpoint, e.g. --ship-rounds 1,3")
     if args.priority:
         try:
             sign, scale = (float(x) for x in args.priority.split(","))
@@ -666,15 +684,16 @@ def main(argv=None) -> int:
         for k in ("state.weight", "state.bias"):
             sd[k] = sd[k] / (ck_sign * ck_scale)
         net.load_state_dict(sd)
-        history = pocket_stage(net, args, args.first, [], log, torch)
+        history, shipped = pocket_stage(net, args, args.first, [], log, torch)
         torch.save(net.state_dict(), os.path.join(args.work, "trained.pth"))
-        return finish(net, args, history, started, log, torch)
-    if args.finish:
-        net.load_state_dict(torch.load(args.finish, map_location="cpu", weights_only=True))
+        return finish(net, shipped, args, history, started, log, torch)
+    if finish_from:
+        shipped = [(k, torch.load(f, map_location="cpu", weights_only=True))
+                   for k, f in zip(args.ship_rounds if len(finish_from) > 1 else [None], finish_from)]
         prev = os.path.join(args.work, "history.json")
         if os.path.exists(prev):
             history = json.load(open(prev)).get("rounds", [])
-        return finish(net, args, history, started, log, torch)
+        return finish(net, shipped, args, history, started, log, torch)
     rounds = []
     first = args.first
     step = 0
@@ -707,11 +726,12 @@ def main(argv=None) -> int:
         torch.save(net.state_dict(), os.path.join(args.work, f"round{r}.pth"))
     if args.polish_steps:
         polish(net, rounds, torch, args, log)
+    shipped = [(None, clone_state(net))]
     if args.pocket_stage:
         torch.save(net.state_dict(), os.path.join(args.work, "polished.pth"))
-        history = pocket_stage(net, args, first, history, log, torch)
+        history, shipped = pocket_stage(net, args, first, history, log, torch)
     torch.save(net.state_dict(), os.path.join(args.work, "trained.pth"))
-    return finish(net, args, history, started, log, torch)
+    return finish(net, shipped, args, history, started, log, torch)
 
 
 def polish(net, rounds, torch, args, log):
@@ -731,10 +751,26 @@ def polish(net, rounds, torch, args, log):
     log(f"polish: done in {time.time() - t0:.0f} s")
 
 
+def clone_state(net) -> dict:
+    return {k: v.detach().clone() for k, v in net.state_dict().items()}
+
+
 def pocket_stage(net, args, first: int, history, log, torch):
     """Fresh pocket episodes (expert-driven, then DAgger with the same model) and --pocket-steps on
     them alone. Like the polish it has its own Adam, schedule and batch order, so the one-command run
-    (--pocket-stage) and the split form on its polished weights (--pocket-stage-from) agree."""
+    (--pocket-stage) and the split form on its polished weights (--pocket-stage-from) agree.
+
+    Returns the history and the networks to ship: (k, state_dict) after each of its trainings k in
+    --ship-rounds (also saved as pocket{k}.pth). Why more than the last: the further rounds solve
+    more congested instances, but the first training's network keeps some structured-map instances
+    a few steps shorter, and the ensemble keeps the best of both per instance (model card)."""
+    shipped = []
+
+    def keep(k):
+        if k in args.ship_rounds:
+            shipped.append((k, clone_state(net)))
+            torch.save(shipped[-1][1], os.path.join(args.work, f"pocket{k}.pth"))
+
     rng = np.random.default_rng(args.seed)
     opt = torch.optim.Adam(net.parameters(), lr=args.pocket_lr)
     lr_at = warm_cosine(args.pocket_lr, 100, args.pocket_steps)
@@ -754,6 +790,7 @@ def pocket_stage(net, args, first: int, history, log, torch):
     log(f"pocket stage: {args.pocket_steps} steps on its {len(rounds)} rounds, lr {args.pocket_lr:g}")
     train_round(net, opt, rounds, rng, torch, args, args.pocket_steps, lr_at, 0, log)
     log(f"pocket stage: trained {args.pocket_steps} steps in {time.time() - t0:.0f} s")
+    keep(1)
     # Further DAgger rounds with the stage's own model: the stage's first rounds were collected with
     # the model before it, so only these hold the states (and communication masks) of the model
     # that has learned to make way.
@@ -768,7 +805,9 @@ def pocket_stage(net, args, first: int, history, log, torch):
             f"x{way:g}, lr {args.pocket_lr:g}")
         train_round(net, opt, rounds, rng, torch, args, steps, lr_at, 0, log, 1.0, way)
         log(f"pocket stage: trained {steps} steps in {time.time() - t0:.0f} s")
-    return history
+        keep(k)
+    shipped.sort(key=lambda ks: args.ship_rounds.index(ks[0]))
+    return history, shipped
 
 
 def per_round_list(text: str) -> list[float]:
@@ -779,6 +818,17 @@ def per_round_list(text: str) -> list[float]:
         items = []
     if not items or min(items) < 0:
         raise argparse.ArgumentTypeError(f"{text!r}: give non-negative numbers separated by commas, e.g. 400,800")
+    return items
+
+
+def ship_round_list(text: str) -> list[int]:
+    """argparse type of --ship-rounds: distinct positive integers separated by commas (the list's order)."""
+    try:
+        items = [int(x) for x in text.split(",")]
+    except ValueError:
+        items = []
+    if not items or min(items) < 1 or len(set(items)) != len(items):
+        raise argparse.ArgumentTypeError(f"{text!r}: give distinct round numbers from 1 separated by commas, e.g. 1,3")
     return items
 
 
@@ -806,7 +856,45 @@ def export(ckpt: str, out: str, state_scale: float = 1.0):
         raise SystemExit(f"error: export.py refused {ckpt} (see above)")
 
 
-def finish(net, args, history, started, log, torch) -> int:
+def finish(net, shipped, args, history, started, log, torch) -> int:
+    """The priority choice and the exports for each shipped network [(k, state_dict)], and the one
+    .models list over all their files. The first network's files are --out and its variants
+    (checkpoint final.pth); network k's are --out's stem + `-pocket{k}` (final-pocket{k}.pth)."""
+    files, networks = [], []
+    for i, (k, state) in enumerate(shipped):
+        net.load_state_dict(state)
+        tag = "" if i == 0 else f"-pocket{k}"
+        out_dir = args.work if i == 0 else os.path.join(args.work, f"choice{tag}")
+        os.makedirs(out_dir, exist_ok=True)
+        if len(shipped) > 1:
+            log(f"network {i + 1} of {len(shipped)}: the pocket stage after its training {k}")
+        stem, ext = os.path.splitext(args.out)
+        entry = finish_one(net, args, os.path.join(args.work, f"final{tag}.pth"), stem + tag + ext, out_dir, log,
+                           torch)
+        entry["pocket_round"] = k
+        networks.append(entry)
+        files += entry["files"]
+    with open(os.path.join(args.work, "history.json"), "w") as f:
+        json.dump({"args": vars(args), "rounds": history, "priority": networks[0]["priority"],
+                   "networks": networks, "seconds": time.time() - started}, f, indent=1)
+    listing = list_path(args.out)
+    with open(listing, "w") as f:
+        if len(shipped) == 1:
+            f.write("# One network, exported with the conflict priorities models/train.py chose (see\n"
+                    "# models/README.md); eph-solve runs its ensemble on each, lowest makespan wins.\n")
+        else:
+            f.write("# The pocket stage's network after its trainings " + ", ".join(str(k) for k, _ in shipped) +
+                    ", each exported\n# with the conflict priorities models/train.py chose for it (see "
+                    "models/README.md);\n# eph-solve runs its ensemble on every file, lowest makespan wins.\n")
+        for path in files:
+            f.write(os.path.relpath(path, os.path.dirname(os.path.abspath(listing))) + "\n")
+    log(f"done in {time.time() - started:.0f} s; models {' '.join(files)}, list {listing}")
+    return 0
+
+
+def finish_one(net, args, ckpt: str, out: str, out_dir: str, log, torch) -> dict:
+    """One network: its priority set (chosen on the validation instances unless --priority), its
+    checkpoint and its exports."""
     steps = []
     if args.priority:
         sign, scale = (float(x) for x in args.priority.split(","))
@@ -815,7 +903,7 @@ def finish(net, args, history, started, log, torch) -> int:
         log(f"priority given: sign {sign:+.0f} scale {scale:g}")
     else:
         log("choosing the conflict priority on validation instances")
-        sign, scale, table, outcomes = select_priority(net, args.work, args, log)
+        sign, scale, table, outcomes = select_priority(net, out_dir, args, log)
         log(f"chosen: sign {sign:+.0f} scale {scale:g}")
         chosen, steps = select_set((sign, scale), outcomes, validation_families(args), args.models, log)
         log("chosen set: " + " ".join(f"{a:+.0f}x{b:g}" for a, b in chosen))
@@ -824,24 +912,14 @@ def finish(net, args, history, started, log, torch) -> int:
     # CI's --rebuild reads). It carries the first priority, unless that priority zeroes the head,
     # which no factor can undo: then it keeps the head as trained.
     base_factor = sign * scale if sign * scale != 0 else 1.0
-    ckpt = os.path.join(args.work, "final.pth")
     torch.save({k: torch.from_numpy(v) for k, v in state_dict_np(net, base_factor).items()}, ckpt)
-    with open(os.path.join(args.work, "history.json"), "w") as f:
-        json.dump({"args": vars(args), "rounds": history, "priority": {"sign": sign, "scale": scale,
-                   "validation": table, "set": chosen, "set_steps": steps},
-                   "seconds": time.time() - started}, f, indent=1)
     files = []
     for k, (a, b) in enumerate(chosen):
-        files.append(args.out if k == 0 else variant_path(args.out, a, b))
+        files.append(out if k == 0 else variant_path(out, a, b))
         export(ckpt, files[-1], a * b / base_factor)
-    listing = list_path(args.out)
-    with open(listing, "w") as f:
-        f.write("# One network, exported with the conflict priorities models/train.py chose (see\n"
-                "# models/README.md); eph-solve runs its ensemble on each, lowest makespan wins.\n")
-        for path in files:
-            f.write(os.path.relpath(path, os.path.dirname(os.path.abspath(listing))) + "\n")
-    log(f"done in {time.time() - started:.0f} s; checkpoint {ckpt}, models {' '.join(files)}, list {listing}")
-    return 0
+    log(f"checkpoint {ckpt}, models {' '.join(files)}")
+    return {"checkpoint": ckpt, "files": files, "priority": {"sign": sign, "scale": scale, "validation": table,
+                                                             "set": chosen, "set_steps": steps}}
 
 
 if __name__ == "__main__":

@@ -2006,9 +2006,10 @@ fn an_ensemble_over_several_models_is_the_union_of_their_ensembles() {
     }
 }
 
-/// The shipped list's models differ only in the state-value head, so the native engine runs them
-/// on one shared network (one cache, one set of weights). That is exact: every member of the list
-/// gives, step by step, the Q-values (every bit), communication and moves of its model alone.
+/// The shipped list's models of one network differ only in the state-value head, so the native
+/// engine runs them on one shared network (one cache, one set of weights), one per network. That
+/// is exact: every member of the list gives, step by step, the Q-values (every bit),
+/// communication and moves of its model alone.
 #[test]
 fn models_that_share_a_trunk_give_the_runs_of_each_model_alone() {
     use eph::record::{StepObserver, StepRecord};
@@ -2035,9 +2036,18 @@ fn models_that_share_a_trunk_give_the_runs_of_each_model_alone() {
             eph::network::native::NativeNet::from_onnx(&bytes).unwrap()
         })
         .collect();
+    // Two trained networks (the pocket stage after its first and its last training), each exported
+    // with its own priorities: two trunks, each shared by its own files, so one solve of the list
+    // runs two shared networks side by side.
     let refs: Vec<_> = nets.iter().collect();
-    let shared = eph::network::native::NativeNet::share_trunk(&refs).expect("one trunk");
-    assert_eq!(shared.state_heads(), files.len());
+    assert!(eph::network::native::NativeNet::share_trunk(&refs).is_none());
+    let (first, second): (Vec<_>, Vec<_>) =
+        refs.iter().copied().partition(|n| n.same_trunk(&nets[0]));
+    assert!(!second.is_empty(), "models/eph.models lists two networks");
+    for group in [&first, &second] {
+        let shared = eph::network::native::NativeNet::share_trunk(group).expect("one trunk");
+        assert_eq!(shared.state_heads(), group.len());
+    }
     let fixture = std::fs::read(repo("tests/fixtures/random-eph-seed0.onnx")).unwrap();
     let other = eph::network::native::NativeNet::from_onnx(&fixture).unwrap();
     assert!(eph::network::native::NativeNet::share_trunk(&[&nets[0], &other]).is_none());
