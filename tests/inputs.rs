@@ -1056,6 +1056,19 @@ fn invalid_flag_combinations_exit_2() {
     let blank = dir.join("blank.models");
     std::fs::write(&blank, "# no models\n").unwrap();
     let blank = s(&blank).to_string();
+    // One past the default list's last member (eph-structured: 15 per model).
+    let shipped = eph::network::set::model_files(&[repo("models/eph.models")])
+        .unwrap()
+        .len();
+    let past = (15 * shipped).to_string();
+    let past_error = format!(
+        "--member {past} does not exist: eph-structured has 15 members on each of {shipped} models ({past} in all)"
+    );
+    // A trajectory holds 8 bytes per agent and step.
+    let huge_error = format!(
+        "2 agents and {past} member(s) needs up to {:.1} GiB of trajectories, more than the limit of 8.0 GiB",
+        1e12 * 2.0 * 8.0 * (15 * shipped) as f64 / (1u64 << 30) as f64
+    );
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (
             vec!["--scen", &sc],
@@ -1070,8 +1083,8 @@ fn invalid_flag_combinations_exit_2() {
             "the thread count must be at least 1",
         ),
         (
-            vec!["--scen", &sc, "--max-steps", "5", "--member", "60"],
-            "--member 60 does not exist: eph-structured has 15 members on each of 4 models (60 in all)",
+            vec!["--scen", &sc, "--max-steps", "5", "--member", &past],
+            &past_error,
         ),
         (
             vec![
@@ -1160,7 +1173,7 @@ fn invalid_flag_combinations_exit_2() {
         ),
         (
             vec!["--scen", &sc, "--max-steps", "1000000000000"],
-            "2 agents and 60 member(s) needs up to 894069.7 GiB of trajectories, more than the limit of 8.0 GiB",
+            &huge_error,
         ),
         // clap's own checks.
         (
@@ -1754,6 +1767,9 @@ fn bad_onnx_runtime_library_exits_3() {
 #[test]
 fn solve_output_is_byte_identical_across_thread_counts_and_runs() {
     let scen = repo("maps/random-40-demo.scen");
+    let shipped = eph::network::set::model_files(&[repo("models/eph.models")])
+        .unwrap()
+        .len();
     let mut first: Option<Vec<Vec<u8>>> = None;
     for (run, threads) in ["1", "2", "4", "4", "1"].iter().enumerate() {
         let dir = tmp(&format!("determinism-{run}"));
@@ -1787,9 +1803,9 @@ fn solve_output_is_byte_identical_across_thread_counts_and_runs() {
         match &first {
             None => {
                 let v: serde_json::Value = serde_json::from_slice(&bytes[0]).unwrap();
-                // eph-random on each of the shipped list's four models.
-                assert_eq!(v["members"].as_array().unwrap().len(), 4 * 22);
-                assert_eq!(v["models"].as_array().unwrap().len(), 4);
+                // eph-random on each model of the shipped list.
+                assert_eq!(v["members"].as_array().unwrap().len(), shipped * 22);
+                assert_eq!(v["models"].as_array().unwrap().len(), shipped);
                 first = Some(bytes);
             }
             Some(want) => {
