@@ -726,10 +726,11 @@ def main(argv=None) -> int:
         torch.save(net.state_dict(), os.path.join(args.work, f"round{r}.pth"))
     if args.polish_steps:
         polish(net, rounds, torch, args, log)
-    shipped = [(None, clone_state(net))]
     if args.pocket_stage:
         torch.save(net.state_dict(), os.path.join(args.work, "polished.pth"))
         history, shipped = pocket_stage(net, args, first, history, log, torch)
+    else:
+        shipped = [(None, clone_state(net))]
     torch.save(net.state_dict(), os.path.join(args.work, "trained.pth"))
     return finish(net, shipped, args, history, started, log, torch)
 
@@ -837,10 +838,15 @@ def per_round(items: list[float], k: int) -> float:
     return items[min(k, len(items) - 1)]
 
 
+def tagged_path(out: str, tag: str) -> str:
+    """`out` with `tag` before its extension (eph.onnx, -pocket3 -> eph-pocket3.onnx)."""
+    stem, ext = os.path.splitext(out)
+    return f"{stem}{tag}{ext}"
+
+
 def variant_path(out: str, sign: float, scale: float) -> str:
     """Where the export with another priority goes: beside --out, e.g. eph-priority-1x2.onnx."""
-    stem, ext = os.path.splitext(out)
-    return f"{stem}-priority{sign:+.0f}x{scale:g}{ext}"
+    return tagged_path(out, f"-priority{sign:+.0f}x{scale:g}")
 
 
 def list_path(out: str) -> str:
@@ -868,9 +874,8 @@ def finish(net, shipped, args, history, started, log, torch) -> int:
         os.makedirs(out_dir, exist_ok=True)
         if len(shipped) > 1:
             log(f"network {i + 1} of {len(shipped)}: the pocket stage after its training {k}")
-        stem, ext = os.path.splitext(args.out)
-        entry = finish_one(net, args, os.path.join(args.work, f"final{tag}.pth"), stem + tag + ext, out_dir, log,
-                           torch)
+        entry = finish_one(net, args, os.path.join(args.work, f"final{tag}.pth"), tagged_path(args.out, tag),
+                           out_dir, log, torch)
         entry["pocket_round"] = k
         networks.append(entry)
         files += entry["files"]

@@ -743,6 +743,11 @@ fn tiny(case: &str) -> (PathBuf, PathBuf) {
     (dir, scen)
 }
 
+/// The files of the shipped default list, `models/eph.models`.
+fn shipped_models() -> Vec<PathBuf> {
+    eph::network::set::model_files(&[repo("models/eph.models")]).unwrap()
+}
+
 fn repo(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
 }
@@ -1057,17 +1062,16 @@ fn invalid_flag_combinations_exit_2() {
     std::fs::write(&blank, "# no models\n").unwrap();
     let blank = s(&blank).to_string();
     // One past the default list's last member (eph-structured: 15 per model).
-    let shipped = eph::network::set::model_files(&[repo("models/eph.models")])
-        .unwrap()
-        .len();
-    let past = (15 * shipped).to_string();
+    let shipped = shipped_models().len();
+    let members = 15 * shipped;
+    let past = members.to_string();
     let past_error = format!(
         "--member {past} does not exist: eph-structured has 15 members on each of {shipped} models ({past} in all)"
     );
     // A trajectory holds 8 bytes per agent and step.
     let huge_error = format!(
         "2 agents and {past} member(s) needs up to {:.1} GiB of trajectories, more than the limit of 8.0 GiB",
-        1e12 * 2.0 * 8.0 * (15 * shipped) as f64 / (1u64 << 30) as f64
+        1e12 * 2.0 * 8.0 * members as f64 / (1u64 << 30) as f64
     );
     let cases: Vec<(Vec<&str>, &str)> = vec![
         (
@@ -1767,9 +1771,7 @@ fn bad_onnx_runtime_library_exits_3() {
 #[test]
 fn solve_output_is_byte_identical_across_thread_counts_and_runs() {
     let scen = repo("maps/random-40-demo.scen");
-    let shipped = eph::network::set::model_files(&[repo("models/eph.models")])
-        .unwrap()
-        .len();
+    let shipped = shipped_models().len();
     let mut first: Option<Vec<Vec<u8>>> = None;
     for (run, threads) in ["1", "2", "4", "4", "1"].iter().enumerate() {
         let dir = tmp(&format!("determinism-{run}"));
@@ -2044,7 +2046,7 @@ fn models_that_share_a_trunk_give_the_runs_of_each_model_alone() {
         run.log.as_ref().expect("logged").replay(&mut b);
         b.0
     };
-    let files = eph::network::set::model_files(&[repo("models/eph.models")]).unwrap();
+    let files = shipped_models();
     let nets: Vec<_> = files
         .iter()
         .map(|f| {
