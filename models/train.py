@@ -283,7 +283,7 @@ def engine(work: str | None = None) -> str:
 
 
 def run_collect(model, out, seed, first, episodes, expert_share, max_agents, max_nodes, threads, pockets=0.0,
-                fresh_ties=False, make_way_first=False):
+                fresh_ties=False, make_way_first=False, deep_pockets=0.0, swap=False):
     if os.path.exists(out):
         shutil.rmtree(out)
     cmd = [engine(), "collect", "--model", model, "--out", out, "--seed", str(seed), "--first", str(first),
@@ -295,6 +295,10 @@ def run_collect(model, out, seed, first, episodes, expert_share, max_agents, max
         cmd += ["--fresh-ties"]
     if make_way_first:
         cmd += ["--make-way-first"]
+    if deep_pockets > 0:
+        cmd += ["--deep-pockets", str(deep_pockets)]
+    if swap:
+        cmd += ["--swap"]
     r = subprocess.run(cmd, capture_output=True, text=True)
     if r.returncode != 0:
         raise SystemExit(f"error: {' '.join(cmd)} failed ({r.returncode}):\n{r.stderr}")
@@ -305,7 +309,7 @@ INTERMEDIATE_META = {"eph.exporter": "models/train.py (intermediate)", "eph.cont
 
 
 def collect_round(net, args, torch, log, name, model_file, data_dir, first, episodes, share, pockets, fresh_ties,
-                  make_way_first=False):
+                  make_way_first=False, deep_pockets=0.0):
     """Exports the current weights, collects one round with them and checks the training forward pass
     against the Q-values the engine recorded. Returns the round and its history entry."""
     model = os.path.join(args.work, model_file)
@@ -313,7 +317,7 @@ def collect_round(net, args, torch, log, name, model_file, data_dir, first, epis
     out = os.path.join(args.work, data_dir)
     t0 = time.time()
     info = run_collect(model, out, args.seed, first, episodes, share, args.max_agents, args.max_nodes,
-                       args.threads, pockets, fresh_ties, make_way_first)
+                       args.threads, pockets, fresh_ties, make_way_first, deep_pockets, args.swap)
     rnd = Round(out)
     dev = check_forward(net, rnd, torch)
     eps = [json.loads(line) for line in open(os.path.join(out, "episodes.jsonl"))]
@@ -592,6 +596,12 @@ def main(argv=None) -> int:
                     help="pocket stage: ship the network as it is after these of its trainings (1: its first, "
                          "k: after its round k), each with its own priority choice, all in one .models list "
                          "(default: 1 and --pocket-rounds; the first one's files are --out and its variants)")
+    ap.add_argument("--deep-pockets", type=float, default=0.0, metavar="F",
+                    help="pocket stage: share of pocket pairs whose blocker's goal lies inside the corridor, so it "
+                         "must back out several steps (eph-solve collect --deep-pockets; 0: the shipped run)")
+    ap.add_argument("--swap", action="store_true",
+                    help="the expert's PIBT uses the swap operation, so it can back a parked agent out of a "
+                         "corridor (eph-solve collect --swap; off: the shipped run)")
     ap.add_argument("--make-way-first", action="store_true",
                     help="pocket stage: label an agent to wait while a parked agent steps out of its way "
                          "(eph-solve collect --make-way-first; off: the shipped run)")
@@ -779,7 +789,8 @@ def pocket_stage(net, args, first: int, history, log, torch):
 
     def collect(k, episodes, share):
         rnd, entry = collect_round(net, args, torch, log, f"pocket stage {k}", f"pocket{k}-in.onnx", f"pocket{k}",
-                                   first, episodes, share, args.pocket_share, True, args.make_way_first)
+                                   first, episodes, share, args.pocket_share, True, args.make_way_first,
+                                   args.deep_pockets)
         entry["round"] = f"pocket{k}"
         history.append(entry)
         rounds.append(rnd)

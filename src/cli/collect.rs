@@ -38,6 +38,14 @@ pub struct CollectArgs {
     /// behind another's), so the expert's labels often ask a parked agent to make way.
     #[arg(long, value_name = "F", default_value_t = 0.0)]
     pub pockets: f64,
+    /// Share of pocket pairs that are deep: the blocker's goal inside the corridor, one to
+    /// three cells short of the junction, so it must back out several steps to make way.
+    #[arg(long, value_name = "F", default_value_t = 0.0)]
+    pub deep_pockets: f64,
+    /// Expert searches use PIBT's swap operation: an agent parked deep in a corridor backs out
+    /// for another (most such searches fail without it).
+    #[arg(long)]
+    pub swap: bool,
     /// Expert searches draw PIBT's tie-breakers per candidate instead of once per cell: far
     /// fewer failed searches where a parked agent must make way (see the model card).
     #[arg(long)]
@@ -65,6 +73,12 @@ pub fn run(args: &CollectArgs) -> Result<()> {
             "pass a fraction such as 0.5",
         ));
     }
+    if !(0.0..=1.0).contains(&args.deep_pockets) {
+        return Err(Error::usage(
+            format!("--deep-pockets {} is not in [0, 1]", args.deep_pockets),
+            "pass a fraction such as 0.5",
+        ));
+    }
     if args.max_agents < 1 {
         return Err(Error::usage(
             "--max-agents must be at least 1",
@@ -81,6 +95,8 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         expert_share: args.expert_share,
         max_nodes: args.max_nodes,
         pockets: args.pockets,
+        deep_pockets: args.deep_pockets,
+        swap: args.swap,
         fresh_ties: args.fresh_ties,
         make_way_first: args.make_way_first,
     };
@@ -97,7 +113,7 @@ pub fn run(args: &CollectArgs) -> Result<()> {
     let path = args.out.join("episodes.jsonl");
     std::fs::write(&path, &lines).map_err(|e| Error::write(&path, e))?;
     let solved = summaries.iter().filter(|s| s.solved).count();
-    let meta = serde_json::json!({
+    let mut meta = serde_json::json!({
         "format": 1,
         "model": args.model.display().to_string(),
         "seed": args.seed,
@@ -115,6 +131,13 @@ pub fn run(args: &CollectArgs) -> Result<()> {
         "solved_episodes": solved,
         "seconds": started.elapsed().as_secs_f64(),
     });
+    // Only when used, so earlier runs' meta files are unchanged.
+    if args.deep_pockets > 0.0 {
+        meta["deep_pockets"] = args.deep_pockets.into();
+    }
+    if args.swap {
+        meta["swap"] = true.into();
+    }
     let path = args.out.join("meta.json");
     std::fs::write(&path, serde_json::to_string_pretty(&meta).expect("json"))
         .map_err(|e| Error::write(&path, e))?;

@@ -48,6 +48,13 @@ pub struct Limits {
     /// pocket teams most searches then fail even at 200,000 nodes (`make_pockets`). Off by
     /// default because the shipped model's labels were made with fixed values.
     pub fresh_ties: bool,
+    /// PIBT's swap operation (Okumura, LaCAM*, IJCAI 2023): where two agents must pass each
+    /// other through a corridor, the one in front retreats and pulls the other after it until
+    /// they reach a junction where they can pass. Without it the constraint tree must find the
+    /// retreat agent by agent, and from a state where an agent parked inside a dead-end
+    /// corridor must back out for another, most searches fail even at 20,000 nodes (see
+    /// `imitation::pockets`). Off by default: the shipped model's labels were made without it.
+    pub swap: bool,
 }
 
 impl Default for Limits {
@@ -57,6 +64,7 @@ impl Default for Limits {
             deadline: None,
             seed: 0,
             fresh_ties: false,
+            swap: false,
         }
     }
 }
@@ -102,7 +110,8 @@ pub fn lacam(
     let n = starts.len();
     let goal_cfg: Vec<u32> = goals.iter().map(|&g| grid.index(g) as u32).collect();
     let mut rng = Rng::new(limits.seed);
-    let mut gen = Generator::new(grid, n, &mut rng, limits.fresh_ties);
+    let swap_goals = limits.swap.then(|| goal_cfg.clone());
+    let mut gen = Generator::new(grid, n, &mut rng, limits.fresh_ties, swap_goals);
     let dist = |i: usize, c: u32| fields.distance(i, grid.pos(c as usize));
 
     let mut nodes: Vec<HighNode> = Vec::new();
@@ -224,11 +233,30 @@ struct Generator<'r> {
     occupied_next: Vec<u32>,
     next: Vec<u32>,
     touched: Vec<usize>,
+    /// With the swap operation ([`Limits::swap`]): each agent's goal cell and each cell's
+    /// number of free neighbours; `None` without it.
+    swap: Option<(Vec<u32>, Vec<u8>)>,
 }
 
 impl<'r> Generator<'r> {
-    fn new(grid: &Grid, n: usize, rng: &'r mut Rng, fresh: bool) -> Generator<'r> {
+    fn new(
+        grid: &Grid,
+        n: usize,
+        rng: &'r mut Rng,
+        fresh: bool,
+        swap_goals: Option<Vec<u32>>,
+    ) -> Generator<'r> {
         let tie = (0..grid.len()).map(|_| rng.unit_f64()).collect();
+        let swap = swap_goals.map(|goals| {
+            let degree = (0..grid.len())
+                .map(|c| {
+                    let mut k = 0u8;
+                    grid.for_each_neighbour(c, |v| k += u8::from(!grid.is_blocked_at(v)));
+                    k
+                })
+                .collect();
+            (goals, degree)
+        });
         Generator {
             rng,
             tie,
@@ -237,6 +265,7 @@ impl<'r> Generator<'r> {
             occupied_next: vec![NONE; grid.len()],
             next: vec![NONE; n],
             touched: Vec::new(),
+            swap,
         }
     }
 
@@ -330,7 +359,12 @@ impl<'r> Generator<'r> {
         });
         let cand = &mut cand[..len];
         cand.sort_by(|a, b| a.0.total_cmp(&b.0));
-        for &(_, v) in cand.iter() {
+        // The swap operation: retreat (candidates worst first) and pull the partner along.
+        let partner = self.swap_partner(grid, fields, cfg, i, cand[0].1);
+        if partner.is_some() {
+            cand.reverse();
+        }
+        for (k, &(_, v)) in cand.iter().enumerate() {
             if self.occupied_next[v as usize] != NONE {
                 continue;
             }
@@ -339,15 +373,126 @@ impl<'r> Generator<'r> {
                 continue; // swap
             }
             self.reserve(i, v);
-            if j == NONE || v == here {
-                return true;
-            }
-            if self.next[j as usize] == NONE && !self.pibt(grid, fields, cfg, j as usize) {
+            if j != NONE
+                && v != here
+                && self.next[j as usize] == NONE
+                && !self.pibt(grid, fields, cfg, j as usize)
+            {
                 continue;
+            }
+            // Only the retreat itself (the first candidate) pulls the partner into `here`.
+            if let Some(p) = partner.filter(|_| k == 0) {
+                if self.next[p] == NONE && self.occupied_next[here as usize] == NONE {
+                    self.reserve(p, here);
+                }
             }
             return true;
         }
         self.reserve(i, here);
+        false
+    }
+
+    /// The agent that agent `i` (best candidate `best`) should swap with, if any: the agent on
+    /// `best` when the two must pass each other and a junction ahead lets them; or, when `i`
+    /// moves on, a neighbour that must pass `i` and can behind it (push and swap's clearing).
+    fn swap_partner(
+        &self,
+        grid: &Grid,
+        fields: &GoalFields,
+        cfg: &[u32],
+        i: usize,
+        best: u32,
+    ) -> Option<usize> {
+        self.swap.as_ref()?;
+        let here = cfg[i];
+        let j = self.occupied_now[best as usize];
+        if j != NONE
+            && j as usize != i
+            && self.next[j as usize] == NONE
+            && self.swap_required(grid, fields, i, j as usize, here, best)
+            && self.swap_possible(grid, best, here)
+        {
+            return Some(j as usize);
+        }
+        if best == here {
+            return None;
+        }
+        let mut found = None;
+        grid.for_each_neighbour(here as usize, |u| {
+            let k = self.occupied_now[u];
+            if found.is_none()
+                && k != NONE
+                && best != cfg[k as usize]
+                && self.swap_required(grid, fields, k as usize, i, here, best)
+                && self.swap_possible(grid, best, here)
+            {
+                found = Some(k as usize);
+            }
+        });
+        found
+    }
+
+    /// The ways on from `v` other than back to `from`: cells not blocked, not `from`, and not a
+    /// dead end held by an agent on its goal (it need not move). Their count, and the last one.
+    fn ways_on(&self, grid: &Grid, v: u32, from: u32) -> (usize, u32) {
+        let (goals, degree) = self.swap.as_ref().expect("swap operation on");
+        let (mut n, mut last) = (0, NONE);
+        grid.for_each_neighbour(v as usize, |u| {
+            let a = self.occupied_now[u];
+            let settled = degree[u] == 1 && a != NONE && goals[a as usize] == u as u32;
+            if !grid.is_blocked_at(u) && u as u32 != from && !settled {
+                n += 1;
+                last = u as u32;
+            }
+        });
+        (n, last)
+    }
+
+    /// Whether `pusher` (at `v_pusher`) and `puller` (at `v_puller`, the cell the pusher wants)
+    /// must pass each other: follow the corridor the pusher is heading down while it brings the
+    /// pusher nearer its goal; where it opens up (two ways on) they can pass without a swap.
+    fn swap_required(
+        &self,
+        grid: &Grid,
+        fields: &GoalFields,
+        pusher: usize,
+        puller: usize,
+        mut v_pusher: u32,
+        mut v_puller: u32,
+    ) -> bool {
+        let d = |a: usize, v: u32| fields.distance(a, grid.pos(v as usize));
+        while d(pusher, v_puller) < d(pusher, v_pusher) {
+            let (n, on) = self.ways_on(grid, v_puller, v_pusher);
+            if n >= 2 {
+                return false;
+            }
+            if n == 0 {
+                break;
+            }
+            (v_pusher, v_puller) = (v_puller, on);
+        }
+        d(puller, v_pusher) < d(puller, v_puller)
+            && (d(pusher, v_pusher) == 0 || d(pusher, v_puller) < d(pusher, v_pusher))
+    }
+
+    /// Whether retreating from `v_pusher` through `v_puller` reaches a cell with two ways on
+    /// (where the pair can pass) before running into a dead end or back to the start.
+    fn swap_possible(&self, grid: &Grid, v_pusher: u32, v_puller: u32) -> bool {
+        let (origin, mut back, mut ahead) = (v_pusher, v_pusher, v_puller);
+        // A corridor walk visits each cell once; the bound only guards against a cycle.
+        for _ in 0..grid.len() {
+            if ahead == origin {
+                return false;
+            }
+            let (n, on) = self.ways_on(grid, ahead, back);
+            if n >= 2 {
+                return true;
+            }
+            if n == 0 {
+                return false;
+            }
+            (back, ahead) = (ahead, on);
+        }
         false
     }
 }
@@ -399,6 +544,47 @@ mod tests {
         let starts: Vec<Pos> = (0..7).map(p).collect();
         let goals: Vec<Pos> = (0..7).map(|k| p(k + 2)).collect();
         solve(Grid::new(3, 3, blocked), starts, goals);
+    }
+
+    /// A T-shaped corridor: agent 0 parked at the dead end's mouth must back out past the
+    /// junction so agent 1 can reach the dead end behind it. With the swap operation the
+    /// search needs a handful of nodes; both plans are valid.
+    #[test]
+    fn the_swap_operation_backs_a_parked_agent_out() {
+        // Row 0: dead end (0,0), corridor (0,1)..(0,3), junction (0,4) with a side cell (0,5)
+        // and a column down from it.
+        let (h, w) = (5, 6);
+        let mut blocked = vec![true; h * w];
+        for cell in blocked.iter_mut().take(w) {
+            *cell = false; // row 0
+        }
+        for r in 0..5 {
+            blocked[r * w + 4] = false; // column 4
+        }
+        let grid = Arc::new(Grid::new(h, w, blocked));
+        let goals = vec![Pos::new(0, 2), Pos::new(0, 0)];
+        let starts = vec![Pos::new(0, 2), Pos::new(4, 4)];
+        let fields = GoalFields::new(grid.clone(), &goals);
+        let mut nodes = [0usize; 2];
+        for swap in [false, true] {
+            // The smallest node budget that solves it.
+            let solved_at = (1..=4000usize).find(|&max_nodes| {
+                let limits = Limits {
+                    max_nodes,
+                    swap,
+                    ..Limits::default()
+                };
+                let Some(plan) = lacam(&grid, &fields, &starts, &goals, &limits) else {
+                    return false;
+                };
+                validate(&grid, &starts, &goals, &agent_paths(&plan), true).expect("valid plan");
+                true
+            });
+            nodes[usize::from(swap)] = solved_at.expect("solved within 4000 nodes");
+        }
+        eprintln!("nodes needed without / with swap: {nodes:?}");
+        assert!(nodes[1] <= 20, "with swap: {} nodes", nodes[1]);
+        assert!(nodes[1] < nodes[0], "nodes without / with swap: {nodes:?}");
     }
 
     #[test]

@@ -26,6 +26,7 @@ pub struct Label<'a> {
 pub struct Labeller {
     max_nodes: usize,
     fresh_ties: bool,
+    swap: bool,
     make_way_first: bool,
     seed: u64,
     plan: Vec<Vec<Pos>>,
@@ -45,6 +46,7 @@ impl Labeller {
         Labeller {
             max_nodes,
             fresh_ties,
+            swap: false,
             make_way_first: false,
             seed,
             plan: Vec::new(),
@@ -69,6 +71,12 @@ impl Labeller {
         self
     }
 
+    /// Searches use PIBT's swap operation ([`Limits::swap`]).
+    pub fn swap(mut self, on: bool) -> Labeller {
+        self.swap = on;
+        self
+    }
+
     /// The expert's labels at `pos`, or `None` when the search gave up.
     pub fn label(
         &mut self,
@@ -87,6 +95,7 @@ impl Labeller {
                 deadline: None,
                 seed: self.seed.wrapping_add(self.searches),
                 fresh_ties: self.fresh_ties,
+                swap: self.swap,
             };
             match lacam(grid, fields, pos, goals, &limits) {
                 Some(plan) => self.set_plan(plan, goals),
@@ -209,7 +218,7 @@ mod tests {
         use crate::solution::{agent_paths, validate::validate};
         let mut waits = 0;
         for index in 2250..2260 {
-            let (_, inst, _) = crate::imitation::sampler::episode(0, index, 16, 1.0).unwrap();
+            let (_, inst, _) = crate::imitation::sampler::episode(0, index, 16, 1.0, 0.0).unwrap();
             let fields = GoalFields::new(inst.grid.clone(), &inst.goals);
             let mut plain = Labeller::new(5000, true, index);
             let mut first = Labeller::new(5000, true, index).make_way_first(true);

@@ -58,6 +58,11 @@ pub struct CollectOptions {
     /// Fraction of episodes whose goals are rewritten into dead-end pockets
     /// ([`pockets::make_pockets`]); 0 draws exactly the episodes of earlier runs.
     pub pockets: f64,
+    /// Share of pocket pairs whose blocker's goal lies inside the corridor
+    /// ([`pockets::make_pockets`]'s `deep`); 0 makes the pairs of earlier runs.
+    pub deep_pockets: f64,
+    /// The expert's searches use PIBT's swap operation ([`crate::expert::lacam::Limits::swap`]).
+    pub swap: bool,
     /// Label agents to wait while a parked agent steps out of their way
     /// ([`label::Labeller::make_way_first`]).
     pub make_way_first: bool,
@@ -204,8 +209,13 @@ fn run_episode(
     options: &CollectOptions,
     index: u64,
 ) -> Result<(EpisodeSummary, EpisodeData)> {
-    let (family, instance, pockets) =
-        sampler::episode(options.seed, index, options.max_agents, options.pockets)?;
+    let (family, instance, pockets) = sampler::episode(
+        options.seed,
+        index,
+        options.max_agents,
+        options.pockets,
+        options.deep_pockets,
+    )?;
     let grid = instance.grid.clone();
     let fields = GoalFields::new(grid.clone(), &instance.goals);
     let n = instance.num_agents();
@@ -221,7 +231,8 @@ fn run_episode(
         Driver::Policy
     };
     let mut labeller = Labeller::new(options.max_nodes, options.fresh_ties, options.seed ^ index)
-        .make_way_first(options.make_way_first);
+        .make_way_first(options.make_way_first)
+        .swap(options.swap);
     let mut eval = Evaluator::new(net.clone());
     let mut data = EpisodeData::default();
     let mut rec = Recorder {

@@ -8,6 +8,10 @@
 //! goal sits deeper in a dead-end corridor than the blocker's goal, and the agent that starts
 //! nearer the pocket gets the blocker's goal, so it tends to park first. The blocker's goal is the
 //! junction where the corridor meets the rest of the map, the 40 × 40 failures' shape.
+//!
+//! A *deep* pair puts the blocker's goal inside the corridor instead, one to three cells short
+//! of the junction, the shape of the failures that remain after the pocket stage: the blocker
+//! must walk back out past the junction and return, several steps off its goal.
 
 use crate::grid::{Grid, Pos};
 use crate::instance::generate::Rng;
@@ -47,10 +51,22 @@ fn corridor(grid: &Grid, dead_end: usize) -> Vec<usize> {
     }
 }
 
+/// Most corridor cells between a deep pair's blocker goal and the junction, the junction
+/// included: how far the blocker has to back out before it can step aside.
+const MAX_BACK_OUT: usize = 3;
+
 /// Rewrites the goals of up to `1 + n/6` disjoint agent pairs into pockets (see the module
-/// comment); returns how many pairs were made. Goals stay pairwise distinct and on free cells;
-/// agents not in a pair keep theirs. Deterministic in `rng`.
-pub fn make_pockets(grid: &Grid, starts: &[Pos], goals: &mut [Pos], rng: &mut Rng) -> usize {
+/// comment); returns how many pairs were made. Each pair is deep with probability `deep`
+/// (where its corridor has room). Goals stay pairwise distinct and on free cells; agents not in
+/// a pair keep theirs. Deterministic in `rng`; with `deep == 0` it draws exactly what it drew
+/// before deep pairs existed, so earlier runs' episodes are unchanged.
+pub fn make_pockets(
+    grid: &Grid,
+    starts: &[Pos],
+    goals: &mut [Pos],
+    rng: &mut Rng,
+    deep: f64,
+) -> usize {
     let n = starts.len();
     if n < 2 {
         return 0;
@@ -83,8 +99,15 @@ pub fn make_pockets(grid: &Grid, starts: &[Pos], goals: &mut [Pos], rng: &mut Rn
             continue;
         }
         let (a, b) = (agents[2 * made], agents[2 * made + 1]);
-        let inner = cells[rng.below((cells.len() - 1) as u64) as usize];
-        let outer = junction;
+        let len = cells.len();
+        let (inner, outer) = if deep > 0.0 && rng.unit_f64() < deep && len >= 3 {
+            // Blocker goal at cells[j], 1 <= j <= len - 2; the inner goal deeper still.
+            let back_out = 1 + rng.below(MAX_BACK_OUT.min(len - 2) as u64) as usize;
+            let j = len - 1 - back_out;
+            (cells[rng.below(j as u64) as usize], cells[j])
+        } else {
+            (cells[rng.below((len - 1) as u64) as usize], junction)
+        };
         let taken = |c: usize| goal_of[c] != usize::MAX && goal_of[c] != a && goal_of[c] != b;
         if taken(inner) || taken(outer) {
             continue;
@@ -128,23 +151,37 @@ mod tests {
         seen
     }
 
+    /// A generated 24 × 24 team with pockets made (`deep` as in [`make_pockets`]): the instance,
+    /// the rewritten goals, the pairs made and the agents whose goals changed.
+    fn pocket_team(
+        seed: u64,
+        deep: f64,
+    ) -> (
+        crate::instance::generate::Generated,
+        Vec<Pos>,
+        usize,
+        Vec<usize>,
+    ) {
+        let (g, _) = random_instance(&RandomParams {
+            size: 24,
+            density: None,
+            agents: 24,
+            seed,
+        })
+        .unwrap();
+        let mut goals = g.goals.clone();
+        let made = make_pockets(&g.grid, &g.starts, &mut goals, &mut Rng::new(seed), deep);
+        let changed = (0..goals.len())
+            .filter(|&a| goals[a] != g.goals[a])
+            .collect();
+        (g, goals, made, changed)
+    }
+
     #[test]
     fn inner_goals_are_walled_in_by_their_blockers_goal() {
         let mut pairs = 0;
         for seed in 0..20 {
-            let (g, _) = random_instance(&RandomParams {
-                size: 24,
-                density: None,
-                agents: 24,
-                seed,
-            })
-            .unwrap();
-            let mut goals = g.goals.clone();
-            let mut rng = Rng::new(seed);
-            let made = make_pockets(&g.grid, &g.starts, &mut goals, &mut rng);
-            let changed: Vec<usize> = (0..goals.len())
-                .filter(|&a| goals[a] != g.goals[a])
-                .collect();
+            let (g, goals, made, changed) = pocket_team(seed, 0.0);
             assert!(changed.len() <= 2 * made);
             assert_eq!(
                 goals.iter().collect::<HashSet<_>>().len(),
@@ -176,6 +213,123 @@ mod tests {
         );
     }
 
+    /// Deep pairs: the blocker's goal is a corridor cell (two free neighbours), at most
+    /// [`MAX_BACK_OUT`] cells from a junction, and still walls the inner goal in.
+    #[test]
+    fn deep_pairs_put_the_blocker_inside_the_corridor() {
+        let mut deep_pairs = 0;
+        for seed in 0..20 {
+            let (g, goals, made, changed) = pocket_team(seed, 1.0);
+            assert_eq!(
+                goals.iter().collect::<HashSet<_>>().len(),
+                goals.len(),
+                "goals stay distinct"
+            );
+            for &b in &changed {
+                let ib = g.grid.index(goals[b]);
+                if free_neighbours(&g.grid, ib).len() != 2 {
+                    continue;
+                }
+                for &a in &changed {
+                    let ia = g.grid.index(goals[a]);
+                    if a != b && reachable(&g.grid, ia, ib).len() < MAX_CORRIDOR {
+                        deep_pairs += 1;
+                        // Walking out from the blocker's goal, a junction within MAX_BACK_OUT.
+                        let out = reachable(&g.grid, ib, ia);
+                        let dist = bfs_distances(&g.grid, goals[b]);
+                        assert!(
+                            out.iter().any(|&c| free_neighbours(&g.grid, c).len() >= 3
+                                && dist[c] as usize <= MAX_BACK_OUT),
+                            "seed {seed}: no junction near the blocker's goal {:?}",
+                            goals[b]
+                        );
+                    }
+                }
+            }
+            assert!(made <= changed.len());
+        }
+        assert!(deep_pairs >= 15, "{deep_pairs} deep pairs in 20 maps");
+    }
+
+    /// The expert's search finds the back-out from the state the policy gets stuck in: the
+    /// blocker parked on its deep goal, the other agent waiting at the junction.
+    #[test]
+    fn the_expert_backs_a_deep_blocker_out() {
+        use crate::expert::lacam::{lacam, Limits};
+        use crate::observe::GoalFields;
+        let (mut states, mut fails) = (0, [0, 0]);
+        for index in 2250..2400 {
+            let (_, inst, made) =
+                crate::imitation::sampler::episode(0, index, 16, 1.0, 1.0).unwrap();
+            if made == 0 {
+                continue;
+            }
+            let grid = &inst.grid;
+            // A deep pair: the blocker's goal has two free neighbours and walls in the other's.
+            let n = inst.goals.len();
+            let pair = (0..n)
+                .flat_map(|b| (0..n).map(move |a| (a, b)))
+                .find(|&(a, b)| {
+                    let (ia, ib) = (grid.index(inst.goals[a]), grid.index(inst.goals[b]));
+                    a != b
+                        && free_neighbours(grid, ib).len() == 2
+                        && reachable(grid, ia, ib).len() < MAX_CORRIDOR
+                });
+            let Some((a, b)) = pair else { continue };
+            // Park b; put a on the first junction cell outside; everyone else at their starts
+            // unless that collides.
+            let ib = grid.index(inst.goals[b]);
+            let dist = bfs_distances(grid, inst.goals[b]);
+            let inside = reachable(grid, grid.index(inst.goals[a]), ib);
+            let Some(junction) = (0..grid.len())
+                .filter(|&c| {
+                    !grid.is_blocked_at(c)
+                        && !inside.contains(&c)
+                        && free_neighbours(grid, c).len() >= 3
+                        && dist[c] as usize <= MAX_BACK_OUT
+                })
+                .min_by_key(|&c| dist[c])
+            else {
+                continue;
+            };
+            let mut pos = inst.starts.clone();
+            pos[b] = inst.goals[b];
+            pos[a] = grid.pos(junction);
+            let mut seen = HashSet::new();
+            if !pos.iter().all(|p| seen.insert(*p)) {
+                continue;
+            }
+            states += 1;
+            let fields = GoalFields::new(inst.grid.clone(), &inst.goals);
+            let limits = Limits {
+                max_nodes: 20_000,
+                seed: index,
+                fresh_ties: true,
+                ..Limits::default()
+            };
+            for swap in [false, true] {
+                let limits = Limits {
+                    swap,
+                    ..limits.clone()
+                };
+                match lacam(grid, &fields, &pos, &inst.goals, &limits) {
+                    None => fails[usize::from(swap)] += 1,
+                    Some(plan) => {
+                        let paths = crate::solution::agent_paths(&plan);
+                        crate::solution::validate::validate(grid, &pos, &inst.goals, &paths, true)
+                            .expect("valid plan");
+                    }
+                }
+            }
+        }
+        eprintln!("{states} parked states, failed searches {fails:?} (without, with swap)");
+        assert!(states >= 20, "{states} parked deep-pocket states");
+        assert!(
+            fails[1] * 10 <= states,
+            "{fails:?} of {states} searches failed"
+        );
+    }
+
     #[test]
     fn no_dead_end_no_pocket() {
         let grid = Grid::open(5, 5);
@@ -183,7 +337,7 @@ mod tests {
         let mut goals = vec![Pos::new(2, 2), Pos::new(3, 3)];
         let before = goals.clone();
         assert_eq!(
-            make_pockets(&grid, &starts, &mut goals, &mut Rng::new(1)),
+            make_pockets(&grid, &starts, &mut goals, &mut Rng::new(1), 0.5),
             0
         );
         assert_eq!(goals, before);
@@ -197,7 +351,8 @@ mod tests {
         use crate::observe::GoalFields;
         let (mut teams, mut fixed_fails, mut fresh_fails) = (0, 0, 0);
         for index in 2250..2300 {
-            let (_, inst, made) = crate::imitation::sampler::episode(0, index, 16, 1.0).unwrap();
+            let (_, inst, made) =
+                crate::imitation::sampler::episode(0, index, 16, 1.0, 0.0).unwrap();
             if made == 0 {
                 continue;
             }

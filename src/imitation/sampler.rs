@@ -29,12 +29,14 @@ pub enum Family {
 /// Draws episode `index` of a run seeded with `seed` (independent of every other episode).
 /// With probability `pockets` its goals are then rewritten into dead-end pockets
 /// ([`make_pockets`]); the third value is the number of pocket pairs. The draw with
-/// `pockets == 0` is the one every earlier run made (the pocket coin has its own stream).
+/// `pockets == 0` is the one every earlier run made (the pocket coin has its own stream);
+/// `deep` is the share of deep pocket pairs (0: the pairs of earlier runs).
 pub fn episode(
     seed: u64,
     index: u64,
     max_agents: usize,
     pockets: f64,
+    deep: f64,
 ) -> Result<(Family, Instance, usize)> {
     let mut rng = Rng::new(seed ^ index.wrapping_mul(0x9e37_79b9_7f4a_7c15));
     let family = match rng.below(10) {
@@ -100,7 +102,7 @@ pub fn episode(
     if pockets > 0.0 {
         let mut coin = Rng::new(seed ^ index.wrapping_mul(0xa076_1d64_78bd_642f) ^ 0x90c4e7);
         if coin.unit_f64() < pockets {
-            made = make_pockets(&g.grid, &g.starts, &mut g.goals, &mut coin);
+            made = make_pockets(&g.grid, &g.starts, &mut g.goals, &mut coin, deep);
         }
     }
     let name = format!("train-{index}");
