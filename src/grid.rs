@@ -205,6 +205,13 @@ impl Grid {
         }
     }
 
+    /// How many of cell `index`'s 4-neighbours are free (1: a dead end).
+    pub fn free_degree(&self, index: usize) -> usize {
+        let mut k = 0;
+        self.for_each_neighbour(index, |v| k += usize::from(!self.blocked[v]));
+        k
+    }
+
     pub fn free_cells(&self) -> usize {
         self.blocked.iter().filter(|b| !**b).count()
     }

@@ -233,9 +233,8 @@ struct Generator<'r> {
     occupied_next: Vec<u32>,
     next: Vec<u32>,
     touched: Vec<usize>,
-    /// With the swap operation ([`Limits::swap`]): each agent's goal cell and each cell's
-    /// number of free neighbours; `None` without it.
-    swap: Option<(Vec<u32>, Vec<u8>)>,
+    /// With the swap operation ([`Limits::swap`]): each agent's goal cell; `None` without it.
+    swap: Option<Vec<u32>>,
 }
 
 impl<'r> Generator<'r> {
@@ -247,16 +246,6 @@ impl<'r> Generator<'r> {
         swap_goals: Option<Vec<u32>>,
     ) -> Generator<'r> {
         let tie = (0..grid.len()).map(|_| rng.unit_f64()).collect();
-        let swap = swap_goals.map(|goals| {
-            let degree = (0..grid.len())
-                .map(|c| {
-                    let mut k = 0u8;
-                    grid.for_each_neighbour(c, |v| k += u8::from(!grid.is_blocked_at(v)));
-                    k
-                })
-                .collect();
-            (goals, degree)
-        });
         Generator {
             rng,
             tie,
@@ -265,7 +254,7 @@ impl<'r> Generator<'r> {
             occupied_next: vec![NONE; grid.len()],
             next: vec![NONE; n],
             touched: Vec::new(),
-            swap,
+            swap: swap_goals,
         }
     }
 
@@ -435,11 +424,11 @@ impl<'r> Generator<'r> {
     /// The ways on from `v` other than back to `from`: cells not blocked, not `from`, and not a
     /// dead end held by an agent on its goal (it need not move). Their count, and the last one.
     fn ways_on(&self, grid: &Grid, v: u32, from: u32) -> (usize, u32) {
-        let (goals, degree) = self.swap.as_ref().expect("swap operation on");
+        let goals = self.swap.as_ref().expect("swap operation on");
         let (mut n, mut last) = (0, NONE);
         grid.for_each_neighbour(v as usize, |u| {
             let a = self.occupied_now[u];
-            let settled = degree[u] == 1 && a != NONE && goals[a as usize] == u as u32;
+            let settled = a != NONE && goals[a as usize] == u as u32 && grid.free_degree(u) == 1;
             if !grid.is_blocked_at(u) && u as u32 != from && !settled {
                 n += 1;
                 last = u as u32;

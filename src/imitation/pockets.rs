@@ -71,7 +71,7 @@ pub fn make_pockets(
     if n < 2 {
         return 0;
     }
-    let degree = |i: usize| free_neighbours(grid, i).len();
+    let degree = |i: usize| grid.free_degree(i);
     let mut dead_ends: Vec<usize> = (0..grid.len())
         .filter(|&i| !grid.is_blocked_at(i) && degree(i) == 1)
         .collect();
