@@ -28,7 +28,8 @@
 //!   sessions; load it once and call [`solve`](planner::Planner::solve) as often as you like,
 //!   from one thread or several (it is `Send + Sync`; share it with an `Arc`).
 //! - [`planner::SolveOptions`]: the ensemble ([`ensemble::Preset`] or your own
-//!   [`ensemble::MemberConfig`]s), one member only, the step cap, the worker threads.
+//!   [`ensemble::MemberConfig`]s), one member only, the step cap, the worker threads, and
+//!   whether LaCAM finishes a plan that every member failed ([`ensemble::finish`], opt-in).
 //!   [`Planner::check`](planner::Planner::check) validates options without solving.
 //! - [`planner::Outcome`]: the validated [`solution::Solution`] (paths, makespan, sum of costs,
 //!   the selected member, and for a failure its [`solution::diagnose`] diagnosis) and every
@@ -70,7 +71,7 @@
 //!
 //! [`instance`] (files, generators) → [`observe`] (6×9×9 views) → [`network`] (ONNX policy) →
 //! [`strategies`] (A\*, conflict resolution, escape policy) → [`step`] (one environment step) →
-//! [`ensemble`] (members, selection) → [`solution`] (paths, validation, diagnosis) →
+//! [`ensemble`] (members, selection, the opt-in LaCAM finish) → [`solution`] (paths, validation, diagnosis) →
 //! [`record`] (step observers).
 
 pub mod bench;

@@ -41,6 +41,7 @@ use std::path::Path;
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
+use crate::ensemble::finish::finish;
 use crate::ensemble::{
     best_success, run_all_profiled, run_member, select, Backend, Cut, EnsembleOptions,
     MemberConfig, MemberRun, Preset, Profile, Seat,
@@ -209,6 +210,10 @@ pub struct SolveOptions {
     /// recordings need no second rollout. Skipped (logs stay `None`) where the logs of all members
     /// would take more than [`MAX_LOG_BYTES`].
     pub log_steps: bool,
+    /// When every member fails, continue the closest ones with LaCAM from where they stopped
+    /// making progress (`ensemble::finish`; not in the reference). Off by default: the paper's
+    /// method as published.
+    pub finish: bool,
 }
 
 /// The most memory step logs may take in one solve.
@@ -231,6 +236,7 @@ impl SolveOptions {
             per_model: false,
             time_limit: None,
             log_steps: false,
+            finish: false,
         }
     }
 
@@ -266,6 +272,12 @@ impl SolveOptions {
     /// See [`SolveOptions::log_steps`].
     pub fn log_steps(mut self, log: bool) -> SolveOptions {
         self.log_steps = log;
+        self
+    }
+
+    /// See [`SolveOptions::finish`].
+    pub fn finish(mut self, finish: bool) -> SolveOptions {
+        self.finish = finish;
         self
     }
 
@@ -553,6 +565,23 @@ impl Planner {
         }
         if time_limited {
             solution.status = "time limit";
+        }
+        if options.finish {
+            let deadline = options.time_limit.map(|d| started + d);
+            let done = finish(
+                &instance.grid,
+                problem.fields(),
+                &instance.goals,
+                &runs,
+                max_steps,
+                deadline,
+            );
+            if let Some(mut done) = done {
+                solution.finished(&instance.goals, &done);
+                solution.selected_member = indices[done.member];
+                done.member = indices[done.member];
+                solution.finish = Some(done);
+            }
         }
         if let Err(v) = validate(
             &instance.grid,

@@ -1234,6 +1234,22 @@ fn invalid_flag_combinations_exit_2() {
             vec!["--scen", &sc, "--frobnicate"],
             "unexpected argument '--frobnicate'",
         ),
+        // A trace shows a member's own episode, not a finished plan (and solve_fails asks for one).
+        (
+            vec!["--scen", &sc, "--max-steps", "5", "--finish"],
+            "the argument '--finish' cannot be used with '--trace <FILE.json>'",
+        ),
+        (
+            vec![
+                "--scen",
+                &sc,
+                "--max-steps",
+                "5",
+                "--finish",
+                "--rerun-spawn",
+            ],
+            "the argument '--finish' cannot be used with",
+        ),
     ];
     for (args, want) in cases {
         let err = solve_fails(&dir, &args, 2);
@@ -1856,6 +1872,22 @@ fn solve_output_is_byte_identical_across_thread_counts_and_runs() {
     }
 }
 
+/// Writes `c.map` (width 5, the given rows) and `c.scen` into `dir`: agent 0 goes from (0, 0) to
+/// (0, 4) and agent 1 starts on its goal (0, 2), in between. Returns the scen's path.
+fn walled_in_case(dir: &Path, rows: &[&str]) -> PathBuf {
+    let h = rows.len();
+    let map = format!(
+        "type octile\nheight {h}\nwidth 5\nmap\n{}\n",
+        rows.join("\n")
+    );
+    std::fs::write(dir.join("c.map"), map).unwrap();
+    let scen = dir.join("c.scen");
+    let line =
+        |sx: u32, gx: u32| format!("0\tc.map\t5\t{h}\t{sx}\t0\t{gx}\t0\t{}\n", gx.abs_diff(sx));
+    std::fs::write(&scen, format!("version 1\n{}{}", line(0, 4), line(2, 2))).unwrap();
+    scen
+}
+
 /// A failed solve says why: exit 1, and the closest member's agents off goal, each with its
 /// distance and whether agents parked on their goals wall it in, in the JSON and on stderr. On a
 /// 1×5 corridor agent 1 starts on its goal between agent 0 and agent 0's goal; the check is
@@ -1863,17 +1895,7 @@ fn solve_output_is_byte_identical_across_thread_counts_and_runs() {
 #[test]
 fn a_failed_solve_reports_the_agents_left_and_which_are_walled_in() {
     let dir = tmp("diagnosis");
-    std::fs::write(
-        dir.join("c.map"),
-        "type octile\nheight 1\nwidth 5\nmap\n.....\n",
-    )
-    .unwrap();
-    let scen = dir.join("c.scen");
-    std::fs::write(
-        &scen,
-        "version 1\n0\tc.map\t5\t1\t0\t0\t4\t0\t4\n0\tc.map\t5\t1\t2\t0\t2\t0\t0\n",
-    )
-    .unwrap();
+    let scen = walled_in_case(&dir, &["....."]);
     let out = dir.join("out.json");
     let model = repo("models/eph.onnx");
     // One member, one step: the solve fails whatever the model does.
@@ -1913,6 +1935,100 @@ fn a_failed_solve_reports_the_agents_left_and_which_are_walled_in() {
     assert_eq!(st["results"][0]["left"], left.len());
     assert_eq!(st["results"][0]["walled_in"], walled);
     assert_eq!(st["failures_walled_in"], usize::from(walled > 0));
+}
+
+/// `--finish`: where every member fails, LaCAM completes the plan from where they stalled. A 2×5
+/// room whose one side cell lies under agent 1's goal, so agent 1, parked there, walls agent 0
+/// in. Whether the member gets past it in 4 steps is up to the model; either way the solve with
+/// `--finish` succeeds in the 4 steps of the lower bound, and it is "finished" exactly when the
+/// member failed (LaCAM then plans all 4 steps: nothing better than the start state came after).
+#[test]
+fn finish_completes_the_plan_where_every_member_failed() {
+    let dir = tmp("finish");
+    let scen = walled_in_case(&dir, &[".....", "@@.@@"]);
+    let model = repo("models/eph.onnx");
+    let one = ["--model", s(&model), "--member", "0", "--max-steps", "4"];
+    let json = |p: &Path| -> serde_json::Value {
+        serde_json::from_slice(&std::fs::read(p).unwrap()).unwrap()
+    };
+    let plain = dir.join("plain.json");
+    let o = bin(&[&["--scen", s(&scen)][..], &one, &["--out", s(&plain)]].concat());
+    let p = json(&plain);
+    let failed = p["success"] == false;
+    assert_eq!(o.status.code(), Some(i32::from(failed)));
+    assert_eq!(p["finish"], serde_json::Value::Null);
+
+    let out = dir.join("out.json");
+    let o = bin(&[
+        &["--scen", s(&scen)][..],
+        &one,
+        &["--finish", "--out", s(&out)],
+    ]
+    .concat());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(0), "{err}");
+    let v = json(&out);
+    assert_eq!(
+        (v["success"].clone(), v["makespan"].clone()),
+        (true.into(), 4.into())
+    );
+    assert_eq!(v["status"], if failed { "finished" } else { "success" });
+    assert_eq!(
+        v["members"], p["members"],
+        "the members' own runs are unchanged"
+    );
+    if failed {
+        let f = &v["finish"];
+        assert_eq!(
+            (
+                f["member"].clone(),
+                f["handover"].clone(),
+                f["planned"].clone()
+            ),
+            (0.into(), 0.into(), 4.into())
+        );
+        assert_eq!(v["diagnosis"], p["diagnosis"]);
+        assert!(err.contains("finished by LaCAM in 4 steps"), "{err}");
+        let ends: Vec<&serde_json::Value> = (0..2)
+            .map(|a| v["paths"][a].as_array().unwrap().last().unwrap())
+            .collect();
+        assert_eq!(
+            ends,
+            [&serde_json::json!([0, 4]), &serde_json::json!([0, 2])]
+        );
+    } else {
+        assert_eq!(v["finish"], serde_json::Value::Null);
+    }
+    // The benchmark runner counts finished instances as successes, and says which they are.
+    let bench = dir.join("bench.json");
+    let window = [
+        "bench",
+        "--scen-glob",
+        s(&scen),
+        "--agents",
+        "2",
+        "--finish",
+    ];
+    let o = bin(&[&window[..], &one, &["--out", s(&bench)]].concat());
+    let text = String::from_utf8_lossy(&o.stdout);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let b = json(&bench);
+    let st = &b["settings"][0];
+    assert_eq!(b["finish"], true);
+    assert_eq!(
+        (
+            st["success_rate"].as_f64(),
+            st["mean_episode_length"].as_f64()
+        ),
+        (Some(1.0), Some(4.0))
+    );
+    assert_eq!(st["finished"], usize::from(failed));
+    assert_eq!(st["results"][0]["finish"].is_object(), failed);
+    assert_eq!(
+        text.contains("1 finished by LaCAM after every member failed"),
+        failed,
+        "{text}"
+    );
 }
 
 /// An ensemble over several models is the union of their single-model ensembles: model by model

@@ -37,6 +37,10 @@ pub struct InstanceResult {
     pub left: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub walled_in: Option<usize>,
+    /// Set when every member failed and LaCAM finished the plan (`SolveOptions::finish`); then
+    /// `left` and `walled_in` describe the members' own closest episode.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub finish: Option<crate::ensemble::finish::Finish>,
     /// Leave-one-out passes (self passes included) over all member steps, before sharing: the
     /// ONNX graph's K summed (native engine only).
     pub passes: Option<u64>,
@@ -99,6 +103,8 @@ pub struct SettingSummary {
     pub time_limited: usize,
     /// Failed instances whose closest member leaves at least one agent walled in.
     pub failures_walled_in: usize,
+    /// Instances that LaCAM finished after every member failed (counted as successes).
+    pub finished: usize,
     /// Each model alone, where every instance has [`InstanceResult::per_model`].
     #[serde(skip_serializing_if = "Option::is_none")]
     pub per_model: Option<Vec<ModelSummary>>,
@@ -154,6 +160,7 @@ pub fn run_instance(
         time_limited: out.time_limited,
         left: out.solution.diagnosis.as_ref().map(|d| d.left.len()),
         walled_in: out.solution.diagnosis.as_ref().map(|d| d.walled_in()),
+        finish: out.solution.finish.clone(),
         passes: (net.passes_unshared > 0).then_some(net.passes_unshared),
         shared_agent_fraction: (net.agents > 0)
             .then(|| net.agent_evaluations as f64 / net.agents as f64),
@@ -238,8 +245,9 @@ pub fn summarise(
         time_limited: results.iter().filter(|r| r.time_limited).count(),
         failures_walled_in: results
             .iter()
-            .filter(|r| r.walled_in.is_some_and(|w| w > 0))
+            .filter(|r| !r.success && r.walled_in.is_some_and(|w| w > 0))
             .count(),
+        finished: results.iter().filter(|r| r.finish.is_some()).count(),
         per_model: per_model_summary(&results),
         results,
     }

@@ -72,6 +72,12 @@ pub struct BenchArgs {
     #[arg(long, value_name = "SECONDS")]
     pub time_limit: Option<f64>,
 
+    /// When every member fails, finish the plan with LaCAM from where the closest members
+    /// stopped making progress (not in the reference or the paper; results say which instances
+    /// it finished).
+    #[arg(long)]
+    pub finish: bool,
+
     /// Print the EPH paper's Table II numbers next to ours.
     #[arg(long)]
     pub compare_paper: bool,
@@ -289,6 +295,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
                 per_model: args.per_model,
                 time_limit,
                 log_steps: false,
+                finish: args.finish,
             };
             cap = Planner::step_cap(&problem, &options)?;
             // Side by side: each engine solves the instance in turn.
@@ -350,6 +357,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
             "ensemble": ensemble_name,
             "max_steps": args.max_steps,
             "full_ensemble": args.full_ensemble,
+            "finish": args.finish,
         });
         let text = serde_json::to_string_pretty(&json).map_err(|e| Error::Runtime {
             message: format!("cannot serialise the results: {e}"),
@@ -423,12 +431,7 @@ fn print_table(summaries: &[SettingSummary], paper: bool) {
                 m.mean_el_over_lower_bound
             );
         }
-        let failed: Vec<&str> = s
-            .results
-            .iter()
-            .filter(|r| !r.success)
-            .map(|r| r.name.rsplit('#').next().unwrap_or(&r.name))
-            .collect();
+        let failed = short_names(&s.results, |r| !r.success);
         if !failed.is_empty() {
             println!(
                 "  {} failed ({}), {} of them ending with an agent walled in by parked agents",
@@ -437,5 +440,23 @@ fn print_table(summaries: &[SettingSummary], paper: bool) {
                 s.failures_walled_in
             );
         }
+        let finished = short_names(&s.results, |r| r.finish.is_some());
+        if !finished.is_empty() {
+            println!(
+                "  {} finished by LaCAM after every member failed ({})",
+                finished.len(),
+                finished.join(" ")
+            );
+        }
     }
+}
+
+/// The names of the results that `keep` picks, shortened to the instance number where a test set
+/// numbers them (`…#70` → `70`).
+fn short_names(results: &[InstanceResult], keep: impl Fn(&InstanceResult) -> bool) -> Vec<&str> {
+    results
+        .iter()
+        .filter(|r| keep(r))
+        .map(|r| r.name.rsplit('#').next().unwrap_or(&r.name))
+        .collect()
 }

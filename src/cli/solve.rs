@@ -64,6 +64,12 @@ pub struct SolveArgs {
     #[arg(long, value_name = "SECONDS")]
     pub time_limit: Option<f64>,
 
+    /// When every member fails, finish the plan with LaCAM from where the closest members
+    /// stopped making progress (not in the reference or the paper; status "finished"). Traces
+    /// and recordings show the members' own episodes, so they do not go with it.
+    #[arg(long, conflicts_with_all = ["trace", "file", "connect", "spawn"])]
+    pub finish: bool,
+
     /// Network engine: native (default; shared work, lockstep ensemble) or ort (ONNX Runtime, one
     /// Run per member and step).
     #[arg(long, value_enum)]
@@ -134,6 +140,7 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         time_limit: time_limit(args.time_limit)?,
         // Recordings and traces read the members' steps from the solve itself (no replay).
         log_steps: args.rerun.wanted() || args.trace.is_some(),
+        finish: args.finish,
     };
     // Check the arguments against the instance before the (slower) model load.
     let models = model_files(&args.model)?;
@@ -154,6 +161,7 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
     }
     Planner::check_models(&problem, &options, models.len())?;
     args.rerun.check()?;
+
     super::check_outputs(&[
         ("--out", args.out.as_deref()),
         ("--trace", args.trace.as_deref()),
@@ -225,7 +233,11 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         outcome.members.len(),
         solution.selected_member,
         chosen.name(),
-        if solution.success { "success" } else { "no success" },
+        match solution.status {
+            "finished" => "finished by LaCAM",
+            _ if solution.success => "success",
+            _ => "no success",
+        },
         solution.makespan,
         problem.makespan_lower_bound(),
         solution.sum_of_costs,
@@ -255,6 +267,12 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
     }
     if let Some(d) = &solution.diagnosis {
         eprintln!("{}", diagnosis_line(d, solution));
+    }
+    if let Some(f) = &solution.finish {
+        eprintln!(
+            "  finished: every member failed; LaCAM continued member {} from step {} ({} more steps, {} search(es)): success in {} steps",
+            f.member, f.handover, f.planned, f.searches, solution.makespan
+        );
     }
     Ok(if solution.success {
         Outcome::Solved

@@ -20,6 +20,7 @@
 //! `NativeNet::share_trunk`).
 
 pub mod config;
+pub mod finish;
 pub mod member;
 
 use std::sync::Arc;

@@ -9,6 +9,7 @@ use std::fmt::Write as _;
 
 use serde::Serialize;
 
+use crate::ensemble::finish::Finish;
 use crate::ensemble::{Cut, MemberConfig, MemberRun, Stopped};
 use crate::grid::Pos;
 
@@ -44,8 +45,8 @@ pub struct Solution {
     pub makespan: usize,
     pub sum_of_costs: usize,
     pub selected_member: usize,
-    /// "success", "no success", or "time limit" (the solve's time limit ran out; the plan is the
-    /// best found so far).
+    /// "success", "no success", "time limit" (the solve's time limit ran out; the plan is the
+    /// best found so far) or "finished" (see `finish`).
     pub status: &'static str,
     /// Per agent, `[row, col]` at t = 0..=makespan.
     pub paths: Vec<Vec<[i32; 2]>>,
@@ -57,6 +58,10 @@ pub struct Solution {
     /// [`diagnose`]); `member` is an index in `members`' numbering.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub diagnosis: Option<diagnose::Diagnosis>,
+    /// Set when every member failed and LaCAM finished the plan (`--finish`): the plan is the
+    /// member `finish.member`'s first `finish.handover` steps, then LaCAM's (status "finished").
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub finish: Option<Finish>,
 }
 
 impl Solution {
@@ -83,10 +88,7 @@ impl Solution {
             } else {
                 "no success"
             },
-            paths: paths
-                .iter()
-                .map(|p| p.iter().map(|q| [q.row, q.col]).collect())
-                .collect(),
+            paths: cells(&paths),
             models: Vec::new(),
             members: runs
                 .iter()
@@ -106,7 +108,19 @@ impl Solution {
                 })
                 .collect(),
             diagnosis: None,
+            finish: None,
         }
+    }
+
+    /// Makes the finisher's plan this solution's (the member table and diagnosis stay those of
+    /// the members' own episodes; the caller sets `finish` and `selected_member`).
+    pub fn finished(&mut self, goals: &[Pos], done: &Finish) {
+        let paths = agent_paths(&done.trajectory);
+        self.success = true;
+        self.status = "finished";
+        self.makespan = done.trajectory.len() - 1;
+        self.sum_of_costs = sum_of_costs(&paths, goals);
+        self.paths = cells(&paths);
     }
 
     /// Paths as positions, `[agent][t]`.
@@ -116,6 +130,14 @@ impl Solution {
             .map(|p| p.iter().map(|&[r, c]| Pos::new(r, c)).collect())
             .collect()
     }
+}
+
+/// Paths as `[row, col]` pairs, the JSON form.
+fn cells(paths: &[Vec<Pos>]) -> Vec<Vec<[i32; 2]>> {
+    paths
+        .iter()
+        .map(|p| p.iter().map(|q| [q.row, q.col]).collect())
+        .collect()
 }
 
 /// A member's status word in the solution.
