@@ -308,7 +308,7 @@ pub struct Outcome {
     pub models: Vec<usize>,
     /// Their runs, in the same order.
     pub runs: Vec<MemberRun>,
-    /// Position of the selected run in `runs`.
+    /// Position of the selected run in `runs` (with a LaCAM finish, the run it continued).
     pub selected_run: usize,
     /// The step cap the members ran with.
     pub max_steps: usize,
@@ -539,7 +539,7 @@ impl Planner {
         )?;
         let time_limited = runs.iter().any(|r| r.cut == Some(Cut::TimeLimit));
         let elapsed = started.elapsed();
-        let chosen = select(&runs);
+        let mut chosen = select(&runs);
         let mut solution = Solution::new(
             &instance.name,
             &instance.goals,
@@ -578,6 +578,7 @@ impl Planner {
             );
             if let Some(mut done) = done {
                 solution.finished(&instance.goals, &done);
+                chosen = done.member;
                 solution.selected_member = indices[done.member];
                 done.member = indices[done.member];
                 solution.finish = Some(done);
