@@ -576,12 +576,9 @@ impl Planner {
                 max_steps,
                 deadline,
             );
-            if let Some(mut done) = done {
-                solution.finished(&instance.goals, &done);
+            if let Some(done) = done {
                 chosen = done.member;
-                solution.selected_member = indices[done.member];
-                done.member = indices[done.member];
-                solution.finish = Some(done);
+                solution.finished(&instance.goals, done, indices[chosen]);
             }
         }
         if let Err(v) = validate(

@@ -161,7 +161,6 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
     }
     Planner::check_models(&problem, &options, models.len())?;
     args.rerun.check()?;
-
     super::check_outputs(&[
         ("--out", args.out.as_deref()),
         ("--trace", args.trace.as_deref()),

@@ -22,6 +22,7 @@ use super::MemberRun;
 use crate::expert::lacam::{lacam, Limits};
 use crate::grid::{Grid, Pos};
 use crate::observe::GoalFields;
+use crate::solution::arrived;
 
 /// What the finisher did, in the solution JSON.
 #[derive(Clone, Debug, PartialEq, Eq, Serialize)]
@@ -161,19 +162,19 @@ pub fn finish(
 /// The first step at which the most agents of the episode are on their goals (None for an
 /// empty trajectory).
 fn handover(trajectory: &[Vec<Pos>], goals: &[Pos]) -> Option<usize> {
-    let arrived = |cfg: &Vec<Pos>| cfg.iter().zip(goals).filter(|(p, g)| p == g).count();
     // max_by_key keeps the last maximum; scanning in reverse makes ties go to the first step.
     trajectory
         .iter()
         .enumerate()
         .rev()
-        .max_by_key(|(_, cfg)| arrived(cfg))
+        .max_by_key(|(_, cfg)| arrived(cfg, goals))
         .map(|(t, _)| t)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::solution::agent_paths;
     use crate::solution::validate::validate;
     use std::sync::Arc;
 
@@ -183,7 +184,7 @@ mod tests {
             success: false,
             steps: traj.len() - 1,
             num_comm: 0,
-            arrived: end.iter().zip(goals).filter(|(p, g)| p == g).count(),
+            arrived: arrived(end, goals),
             trajectory: traj,
             stopped: None,
             cut: None,
@@ -214,8 +215,14 @@ mod tests {
         assert_eq!(&done.trajectory[..=1], &run.trajectory[..=1]);
         assert_eq!(done.trajectory.last().unwrap(), &goals);
         assert_eq!(done.trajectory.len(), done.handover + done.planned + 1);
-        validate(&grid, &starts(&run), &goals, &paths(&done.trajectory), true)
-            .expect("a valid plan");
+        validate(
+            &grid,
+            &run.trajectory[0],
+            &goals,
+            &agent_paths(&done.trajectory),
+            true,
+        )
+        .expect("a valid plan");
         // With a cap below the hand-over plus agent 0's 4 steps, nothing fits.
         assert_eq!(finish(&grid, &fields, &goals, &[run], 4, None), None);
     }
@@ -239,7 +246,8 @@ mod tests {
             vec![Pos::new(0, 2), Pos::new(0, 0)],
         ];
         for run in [&still, &wander] {
-            validate(&grid, &start, &goals, &paths(&run.trajectory), false).expect("valid runs");
+            validate(&grid, &start, &goals, &agent_paths(&run.trajectory), false)
+                .expect("valid runs");
         }
         let total = |runs: &[MemberRun]| {
             finish(&grid, &fields, &goals, runs, 10, None).map(|f| (f.handover + f.planned, f))
@@ -257,13 +265,5 @@ mod tests {
         let mut ok = still;
         ok.success = true;
         assert_eq!(finish(&grid, &fields, &goals, &[ok], 10, None), None);
-    }
-
-    fn starts(run: &MemberRun) -> Vec<Pos> {
-        run.trajectory[0].clone()
-    }
-
-    fn paths(traj: &[Vec<Pos>]) -> Vec<Vec<Pos>> {
-        crate::solution::agent_paths(traj)
     }
 }

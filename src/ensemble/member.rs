@@ -339,7 +339,7 @@ impl<'a> MemberState<'a> {
 
     pub fn finish(self) -> MemberRun {
         let goals = &self.instance.goals;
-        let arrived = self.pos.iter().zip(goals).filter(|(p, g)| p == g).count();
+        let arrived = crate::solution::arrived(&self.pos, goals);
         MemberRun {
             success: self.pos == *goals,
             steps: self.trajectory.len() - 1,

@@ -114,7 +114,7 @@ mod tests {
     use crate::grid::Grid;
 
     fn run(success: bool, end: Vec<Pos>, goals: &[Pos]) -> MemberRun {
-        let arrived = end.iter().zip(goals).filter(|(p, g)| p == g).count();
+        let arrived = crate::solution::arrived(&end, goals);
         MemberRun {
             success,
             steps: 1,

@@ -112,15 +112,18 @@ impl Solution {
         }
     }
 
-    /// Makes the finisher's plan this solution's (the member table and diagnosis stay those of
-    /// the members' own episodes; the caller sets `finish` and `selected_member`).
-    pub fn finished(&mut self, goals: &[Pos], done: &Finish) {
+    /// Makes the finisher's plan this solution's; `member` is the continued member in `members`'
+    /// numbering (the member table and diagnosis stay those of the members' own episodes).
+    pub fn finished(&mut self, goals: &[Pos], mut done: Finish, member: usize) {
         let paths = agent_paths(&done.trajectory);
         self.success = true;
         self.status = "finished";
         self.makespan = done.trajectory.len() - 1;
         self.sum_of_costs = sum_of_costs(&paths, goals);
         self.paths = cells(&paths);
+        self.selected_member = member;
+        done.member = member;
+        self.finish = Some(done);
     }
 
     /// Paths as positions, `[agent][t]`.
@@ -157,6 +160,11 @@ pub fn agent_paths(trajectory: &[Vec<Pos>]) -> Vec<Vec<Pos>> {
     (0..n)
         .map(|a| trajectory.iter().map(|step| step[a]).collect())
         .collect()
+}
+
+/// How many agents of `at` are on their goals.
+pub fn arrived(at: &[Pos], goals: &[Pos]) -> usize {
+    at.iter().zip(goals).filter(|(p, g)| p == g).count()
 }
 
 /// Σ over agents of the time after which the agent stays on its goal for good (the path length
