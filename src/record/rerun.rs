@@ -55,6 +55,7 @@ use crate::ensemble::{MemberConfig, MemberRun};
 use crate::error::{Error, Result};
 use crate::grid::{Grid, Pos};
 use crate::planner::{Outcome, Planner, Problem};
+use crate::solution::arrived;
 
 /// The sequence timeline every step is logged on.
 pub const TIMELINE: &str = "step";
@@ -713,11 +714,7 @@ impl MemberRecorder {
             &rr::Points2D::update_fields().with_positions(s.points.iter().copied()),
         );
         self.keep(r);
-        let at_goal = positions
-            .iter()
-            .zip(&self.goals)
-            .filter(|(p, g)| p == g)
-            .count();
+        let at_goal = arrived(positions, &self.goals);
         self.scalar("stats/at_goal", at_goal as f64);
     }
 
@@ -787,8 +784,8 @@ impl MemberRecorder {
                 .with_draw_order(15.0),
         );
         self.keep(r);
-        let arrived = last.iter().zip(&self.goals).filter(|(p, g)| p == g).count();
-        let success = !last.is_empty() && arrived == n;
+        let on_goal = arrived(&last, &self.goals);
+        let success = !last.is_empty() && on_goal == n;
         self.rec.set_time_sequence(
             TIMELINE,
             self.stopped.as_ref().map_or(steps, |s| s.0) as i64,
@@ -802,7 +799,7 @@ impl MemberRecorder {
             self.keep(r);
         }
         let result = format!(
-            "{}: {arrived}/{n} agents at their goals after {steps} steps",
+            "{}: {on_goal}/{n} agents at their goals after {steps} steps",
             if success { "success" } else { "no success" }
         );
         let r = self.rec.log(
