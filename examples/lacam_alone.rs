@@ -11,8 +11,8 @@ use std::io::Write;
 use std::path::PathBuf;
 use std::time::Instant;
 
-use eph::ensemble::finish::finish;
-use eph::ensemble::MemberRun;
+use eph::ensemble::finish;
+use eph::expert::lacam::lacam;
 use eph::instance::{Instance, Source, TestSet};
 use eph::planner::Problem;
 use eph::solution::{agent_paths, sum_of_costs, validate::validate};
@@ -77,25 +77,22 @@ fn run() -> eph::Result<()> {
         })?;
         let problem = Problem::new(instance)?;
         let i = problem.instance();
-        // A run that never moved: the finisher then plans the whole episode from the starts.
-        let unmoved = MemberRun {
-            success: false,
-            steps: 0,
-            num_comm: 0,
-            arrived: 0,
-            trajectory: vec![i.starts.clone()],
-            stopped: None,
-            cut: None,
-            log: None,
-        };
         let started = Instant::now();
-        let plan = finish(&i.grid, problem.fields(), &i.goals, &[unmoved], cap, None);
+        let plan = lacam(
+            &i.grid,
+            problem.fields(),
+            &i.starts,
+            &i.goals,
+            &finish::limits(i.goals.len(), None),
+        )
+        // A plan of plan.len() - 1 steps; one longer than the cap is a failure, as in a solve.
+        .filter(|plan| plan.len() - 1 <= cap);
         let seconds = started.elapsed().as_secs_f64();
         let lb = problem.makespan_lower_bound() as usize;
         bounds += lb;
         match plan {
-            Some(f) => {
-                let paths = agent_paths(&f.trajectory);
+            Some(plan) => {
+                let paths = agent_paths(&plan);
                 if let Err(v) = validate(&i.grid, &i.starts, &i.goals, &paths, true) {
                     return Err(eph::Error::instance(
                         format!("{name}: LaCAM's plan fails the validator: {v}"),
@@ -103,11 +100,11 @@ fn run() -> eph::Result<()> {
                     ));
                 }
                 solved += 1;
-                steps += f.planned;
+                let planned = plan.len() - 1;
+                steps += planned;
                 let soc = sum_of_costs(&paths, &i.goals);
                 say(format!(
-                    "{name}: solved in {} steps (lower bound {lb}), sum of costs {soc}, {} search(es), {seconds:.3}s",
-                    f.planned, f.searches
+                    "{name}: solved in {planned} steps (lower bound {lb}), sum of costs {soc}, {seconds:.3}s"
                 ))?;
             }
             None => {

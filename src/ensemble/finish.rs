@@ -111,15 +111,7 @@ pub fn finish(
         })
         .collect();
     candidates.sort_unstable();
-    let limits = Limits {
-        max_nodes: (SEARCH_BYTES / (NODE_BYTES_PER_AGENT * goals.len())).clamp(1_000, 200_000),
-        deadline,
-        seed: 0,
-        // Fresh tie-breakers and the swap operation: what the parked agent must do (step aside
-        // into a side cell, or back out of a corridor) is what plain PIBT gets stuck on.
-        fresh_ties: true,
-        swap: true,
-    };
+    let limits = limits(goals.len(), deadline);
     let mut seen: HashSet<&[Pos]> = HashSet::new();
     let (mut searches, mut gave_up) = (0, 0);
     let mut best: Option<(usize, usize, usize, Vec<Vec<Pos>>)> = None;
@@ -157,6 +149,21 @@ pub fn finish(
         gave_up,
         trajectory,
     })
+}
+
+/// The search limits of every finishing LaCAM call for `agents` agents: a node budget that keeps
+/// one search near 256 MiB, seed 0, fresh tie-breakers and the swap operation. Public so
+/// that a baseline of LaCAM alone (`examples/lacam_alone.rs`) runs exactly the same search.
+pub fn limits(agents: usize, deadline: Option<Instant>) -> Limits {
+    Limits {
+        max_nodes: (SEARCH_BYTES / (NODE_BYTES_PER_AGENT * agents.max(1))).clamp(1_000, 200_000),
+        deadline,
+        seed: 0,
+        // Fresh tie-breakers and the swap operation: what the parked agent must do (step aside
+        // into a side cell, or back out of a corridor) is what plain PIBT gets stuck on.
+        fresh_ties: true,
+        swap: true,
+    }
 }
 
 /// The first step at which the most agents of the episode are on their goals (None for an
