@@ -152,7 +152,7 @@ pub fn finish(
 }
 
 /// The search limits of every finishing LaCAM call for `agents` agents: a node budget that keeps
-/// one search near 256 MiB, seed 0, fresh tie-breakers and the swap operation. Public so
+/// one search near `SEARCH_BYTES`, seed 0, fresh tie-breakers and the swap operation. Public so
 /// that a baseline of LaCAM alone (`examples/lacam_alone.rs`) runs exactly the same search.
 pub fn limits(agents: usize, deadline: Option<Instant>) -> Limits {
     Limits {
