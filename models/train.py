@@ -31,8 +31,11 @@ label because the expert's search failed there. Loss per agent:
 The pocket stage's further DAgger rounds (--pocket-rounds) solve more congested instances; the
 network after its first training keeps some structured-map instances shorter. Both are shipped
 (--ship-rounds), each with its own priority set, in the one list.
-An opt-in dense stage (--dense-stage-from CKPT; not part of the shipped run) fine-tunes a network
-with DAgger rounds on congested random maps only (eph-solve collect --random-only 40,0.3).
+A dense stage (on by default; its split form --dense-stage-from CKPT) then continues from the
+pocket stage's last network with DAgger rounds on congested random maps only (eph-solve collect
+--random-only 40,0.3, most episodes with pockets, the expert with the swap operation): the list's
+remaining failures are on such maps, which the mixed draw rarely gives. Its network is the list's
+third.
 
 The engine is built once with `cargo build --release` (the default features, Rerun included); set
 EPH_TRAIN_ENGINE to an eph-solve binary to use that one instead, e.g. one built with
@@ -314,15 +317,18 @@ INTERMEDIATE_META = {"eph.exporter": "models/train.py (intermediate)", "eph.cont
 
 
 def collect_round(net, args, torch, log, name, model_file, data_dir, first, episodes, share, pockets, fresh_ties,
-                  make_way_first=False, deep_pockets=0.0, focus=None):
+                  make_way_first=False, deep_pockets=0.0, focus=None, max_agents=None, swap=None):
     """Exports the current weights, collects one round with them and checks the training forward pass
-    against the Q-values the engine recorded. Returns the round and its history entry."""
+    against the Q-values the engine recorded. Returns the round and its history entry. `max_agents`
+    and `swap` default to --max-agents and --swap."""
     model = os.path.join(args.work, model_file)
     write_onnx(net, model, INTERMEDIATE_META)
     out = os.path.join(args.work, data_dir)
     t0 = time.time()
-    info = run_collect(model, out, args.seed, first, episodes, share, args.max_agents, args.max_nodes,
-                       args.threads, pockets, fresh_ties, make_way_first, deep_pockets, args.swap, focus)
+    info = run_collect(model, out, args.seed, first, episodes, share,
+                       args.max_agents if max_agents is None else max_agents, args.max_nodes, args.threads,
+                       pockets, fresh_ties, make_way_first, deep_pockets, args.swap if swap is None else swap,
+                       focus)
     rnd = Round(out)
     dev = check_forward(net, rnd, torch)
     eps = [json.loads(line) for line in open(os.path.join(out, "episodes.jsonl"))]
@@ -573,10 +579,11 @@ def build_parser() -> argparse.ArgumentParser:
                          "rounds (its pocket stage always draws them)")
     ap.add_argument("--pocket-stage", action=argparse.BooleanOptionalAction, default=True,
                     help="after the polish, the pocket stage (see the module doc; on: the shipped run; "
-                         "--no-pocket-stage: the model shipped before it)")
+                         "--no-pocket-stage: the model shipped before it, without the dense stage too)")
     ap.add_argument("--pocket-stage-from", metavar="CKPT",
-                    help="skip training: run the pocket stage on this state_dict, then the priority choice "
-                         "and the export (the split form of --pocket-stage; episodes from --first)")
+                    help="skip training: run the pocket stage on this state_dict (then the dense stage, unless "
+                         "--no-dense-stage), the priority choices and the exports (the split form of "
+                         "--pocket-stage; its episodes from --first)")
     ap.add_argument("--ckpt-priority", metavar="SIGN,SCALE", default="1,1",
                     help="the conflict priority the --pocket-stage-from state_dict was exported with; its state "
                          "head is divided by it (models/eph.pth: -1,2; the polished weights the shipped pocket stage "
@@ -606,19 +613,26 @@ def build_parser() -> argparse.ArgumentParser:
                          "must back out several steps (eph-solve collect --deep-pockets; 0: the shipped run)")
     ap.add_argument("--swap", action="store_true",
                     help="the expert's PIBT uses the swap operation, so it can back a parked agent out of a "
-                         "corridor (eph-solve collect --swap; off: the shipped run)")
+                         "corridor (eph-solve collect --swap; the dense stage always does; off: the shipped "
+                         "run's other stages)")
     ap.add_argument("--make-way-first", action="store_true",
-                    help="pocket stage: label an agent to wait while a parked agent steps out of its way "
+                    help="pocket and dense stages: label an agent to wait while a parked agent steps out of its way "
                          "(eph-solve collect --make-way-first; off: the shipped run)")
+    ap.add_argument("--dense-stage", action=argparse.BooleanOptionalAction, default=True,
+                    help="after the pocket stage, DAgger rounds on congested random maps only, from the pocket "
+                         "stage's last network; the result is the list's last network (see dense_stage; off "
+                         "with --no-pocket-stage too)")
     ap.add_argument("--dense-stage-from", metavar="CKPT",
-                    help="skip training: run the dense stage on this state_dict (its state head divided by "
-                         "--ckpt-priority), then the priority choice and the export: DAgger rounds on random "
-                         "maps of one size and density only (see dense_stage; not part of the shipped run)")
+                    help="skip training: run the dense stage alone on this state_dict (its state head divided by "
+                         "--ckpt-priority), then the priority choice and the export of that one network")
     ap.add_argument("--dense-random", type=focus_spec, default=(40, 0.3), metavar="SIZE,DENSITY",
                     help="dense stage: the random maps (eph-solve collect --random-only; default 40,0.3, "
                          "the paper's random test maps)")
-    ap.add_argument("--dense-min-agents", type=int, default=16, metavar="N",
-                    help="dense stage: smallest team (teams up to --max-agents, on a log scale)")
+    ap.add_argument("--dense-min-agents", type=int, default=12, metavar="N",
+                    help="dense stage: smallest team (teams up to --dense-max-agents, on a log scale)")
+    ap.add_argument("--dense-max-agents", type=int, default=32, metavar="N",
+                    help="dense stage: largest team (32: on a 40x40 map at density 0.3 the expert still labels "
+                         "most states; 64 measured worse, see the model card)")
     ap.add_argument("--dense-rounds", type=int, default=3, metavar="R", help="dense stage: DAgger rounds")
     ap.add_argument("--dense-episodes", type=int, default=250,
                     help="dense stage: episodes per round (--expert-share of them expert-driven)")
@@ -628,8 +642,13 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--dense-way-weight", type=per_round_list, default=[3.0], metavar="W[,W...]",
                     help="dense stage: weight of the making-way states in those steps (per round, as "
                          "--dense-steps)")
-    ap.add_argument("--dense-pockets", type=float, default=0.0, metavar="F",
-                    help="dense stage: fraction of its episodes with pockets (--deep-pockets of them deep)")
+    ap.add_argument("--dense-pockets", type=float, default=1.0, metavar="F",
+                    help="dense stage: fraction of its episodes with pockets")
+    ap.add_argument("--dense-deep-pockets", type=float, default=0.5, metavar="F",
+                    help="dense stage: share of those pockets that are deep (eph-solve collect --deep-pockets)")
+    ap.add_argument("--dense-first", type=int, default=900_000, metavar="I",
+                    help="dense stage: its first episode index (far past every other stage's, so the split "
+                         "form and the one command draw the same episodes)")
     ap.add_argument("--first", type=int, default=0, metavar="I",
                     help="first episode index of the run (a fine-tune on fresh episodes starts past the "
                          "shipped run's 2250)")
@@ -677,23 +696,28 @@ def main(argv=None) -> int:
     for ckpt in (args.pocket_stage_from, args.dense_stage_from, args.init):
         if ckpt and not os.path.isfile(ckpt):
             ap.error(f"{ckpt}: no such checkpoint (give a state_dict .pth, e.g. models/eph-pocket3.pth)")
-    if args.dense_stage_from:
+    # The dense stage follows the pocket stage (its split form runs it alone).
+    args.dense_stage = bool(args.dense_stage_from) or (args.dense_stage and args.pocket_stage)
+    if args.dense_stage and not args.finish:
         # Checked only when the stage runs: its defaults must not reject a run that does not use it.
         if args.dense_rounds < 1:
             ap.error("--dense-rounds must be at least 1")
-        if not 1 <= args.dense_min_agents <= args.max_agents:
-            ap.error(f"--dense-min-agents {args.dense_min_agents} must be between 1 and --max-agents "
-                     f"{args.max_agents}")
-        if not 0.0 <= args.dense_pockets <= 1.0:
-            ap.error(f"--dense-pockets {args.dense_pockets} is not a fraction in [0, 1]")
+        if not 1 <= args.dense_min_agents <= args.dense_max_agents:
+            ap.error(f"--dense-min-agents {args.dense_min_agents} must be between 1 and --dense-max-agents "
+                     f"{args.dense_max_agents}")
+        for flag, value in (("--dense-pockets", args.dense_pockets), ("--dense-deep-pockets", args.dense_deep_pockets)):
+            if not 0.0 <= value <= 1.0:
+                ap.error(f"{flag} {value} is not a fraction in [0, 1]")
     if args.ship_rounds is None:
         args.ship_rounds = sorted({1, args.pocket_rounds})
     if max(args.ship_rounds) > args.pocket_rounds:
         ap.error(f"--ship-rounds {max(args.ship_rounds)} is past --pocket-rounds {args.pocket_rounds}")
     finish_from = args.finish.split(",") if args.finish else []
-    if len(finish_from) > 1 and len(finish_from) != len(args.ship_rounds):
-        ap.error(f"--finish names {len(finish_from)} checkpoints but --ship-rounds {len(args.ship_rounds)} "
-                 f"rounds: give one round per checkpoint, e.g. --ship-rounds 1,3")
+    finish_names = [f"pocket{k}" for k in args.ship_rounds] + ([dense_name(args)] if args.dense_stage else [])
+    if len(finish_from) > 1 and len(finish_from) != len(finish_names):
+        ap.error(f"--finish names {len(finish_from)} checkpoints, but the list has {len(finish_names)} networks "
+                 f"({', '.join(finish_names)}: --ship-rounds, then the dense stage's unless --no-dense-stage): "
+                 f"give one checkpoint per network, in that order")
     if args.priority:
         try:
             sign, scale = (float(x) for x in args.priority.split(","))
@@ -739,14 +763,17 @@ def main(argv=None) -> int:
             sd[k] = sd[k] / (ck_sign * ck_scale)
         net.load_state_dict(sd)
         if args.dense_stage_from:
-            history, shipped = dense_stage(net, args, args.first, [], log, torch)
+            history, shipped = dense_stage(net, args, [], log, torch)
         else:
             history, shipped = pocket_stage(net, args, args.first, [], log, torch)
+            if args.dense_stage:
+                history, dense = dense_stage(net, args, history, log, torch)
+                shipped += dense
         torch.save(net.state_dict(), os.path.join(args.work, "trained.pth"))
         return finish(net, shipped, args, history, started, log, torch)
     if finish_from:
-        shipped = [(k, torch.load(f, map_location="cpu", weights_only=True))
-                   for k, f in zip(args.ship_rounds if len(finish_from) > 1 else [None], finish_from)]
+        shipped = [(name, torch.load(f, map_location="cpu", weights_only=True))
+                   for name, f in zip(finish_names if len(finish_from) > 1 else [None], finish_from)]
         prev = os.path.join(args.work, "history.json")
         if os.path.exists(prev):
             history = json.load(open(prev)).get("rounds", [])
@@ -786,6 +813,9 @@ def main(argv=None) -> int:
     if args.pocket_stage:
         torch.save(net.state_dict(), os.path.join(args.work, "polished.pth"))
         history, shipped = pocket_stage(net, args, first, history, log, torch)
+        if args.dense_stage:
+            history, dense = dense_stage(net, args, history, log, torch)
+            shipped += dense
     else:
         shipped = [(None, clone_state(net))]
     torch.save(net.state_dict(), os.path.join(args.work, "trained.pth"))
@@ -818,15 +848,15 @@ def pocket_stage(net, args, first: int, history, log, torch):
     them alone. Like the polish it has its own Adam, schedule and batch order, so the one-command run
     (--pocket-stage) and the split form on its polished weights (--pocket-stage-from) agree.
 
-    Returns the history and the networks to ship: (k, state_dict) after each of its trainings k in
-    --ship-rounds (also saved as pocket{k}.pth). Why more than the last: the further rounds solve
+    Returns the history and the networks to ship: ("pocket{k}", state_dict) after each of its
+    trainings k in --ship-rounds (also saved as pocket{k}.pth). Why more than the last: the further rounds solve
     more congested instances, but the first training's network keeps some structured-map instances
     a few steps shorter, and the ensemble keeps the best of both per instance (model card)."""
     shipped = []
 
     def keep(k):
         if k in args.ship_rounds:
-            shipped.append((k, clone_state(net)))
+            shipped.append((f"pocket{k}", clone_state(net)))
             torch.save(shipped[-1][1], os.path.join(args.work, f"pocket{k}.pth"))
 
     rng = np.random.default_rng(args.seed)
@@ -859,7 +889,7 @@ def pocket_stage(net, args, first: int, history, log, torch):
         way = per_round(args.pocket_way_weight, k - 2)
         train_fresh(net, rounds, rng, torch, args, steps, way, log, "pocket stage")
         keep(k)
-    shipped.sort(key=lambda ks: args.ship_rounds.index(ks[0]))
+    shipped.sort(key=lambda ks: args.ship_rounds.index(int(ks[0][len("pocket"):])))
     return history, shipped
 
 
@@ -874,23 +904,29 @@ def train_fresh(net, rounds, rng, torch, args, steps: int, way: float, log, name
     log(f"{name}: trained {steps} steps in {time.time() - t0:.0f} s")
 
 
-def dense_stage(net, args, first: int, history, log, torch):
+def dense_stage(net, args, history, log, torch):
     """DAgger rounds on random maps of one size and density only (--dense-random, teams from
-    --dense-min-agents to --max-agents), each collected with the current model and followed by
-    training on all the stage's rounds with a fresh Adam and the making-way states weighted. Congested
-    random maps are rare in the mixed distribution, and the list's failures are there. Like the
-    pocket stage it has its own batch order (a fresh generator from --seed). Returns the history and
-    the one network to ship; each training's weights are also saved as dense{k}.pth."""
+    --dense-min-agents to --dense-max-agents, --dense-pockets of the episodes with pockets), each
+    collected with the current model and labelled by the expert with fresh tie-breakers and the swap
+    operation, then training on all the stage's rounds with a fresh Adam and the making-way states
+    weighted. Why: congested random maps are rare in the mixed distribution (a 36-40 side with 48 or
+    more agents about once in 150 episodes), and the list's remaining failures are all there. Its
+    episodes start at --dense-first and its batch order is a fresh generator from --seed, so the one
+    command and the split form (--dense-stage-from) train the same network from the same weights.
+    Returns the history and the one network to ship, (dense_name, state_dict); each training's
+    weights are also saved as dense{k}.pth."""
     rng = np.random.default_rng(args.seed)
     size, density = args.dense_random
     focus = (size, density, args.dense_min_agents)
+    first = args.dense_first
     log(f"dense stage: {args.dense_rounds} rounds of {args.dense_episodes} episodes on {size}x{size} random maps "
-        f"at density {density:g}, {args.dense_min_agents}-{args.max_agents} agents")
+        f"at density {density:g}, {args.dense_min_agents}-{args.dense_max_agents} agents")
     rounds = []
     for k in range(args.dense_rounds):
         rnd, entry = collect_round(net, args, torch, log, f"dense stage {k}", f"dense{k}-in.onnx", f"dense{k}",
                                    first, args.dense_episodes, args.expert_share, args.dense_pockets, True,
-                                   args.make_way_first, args.deep_pockets, focus)
+                                   args.make_way_first, args.dense_deep_pockets, focus, args.dense_max_agents,
+                                   True)
         first += args.dense_episodes
         entry["round"] = f"dense{k}"
         history.append(entry)
@@ -899,7 +935,12 @@ def dense_stage(net, args, first: int, history, log, torch):
         way = per_round(args.dense_way_weight, k)
         train_fresh(net, rounds, rng, torch, args, steps, way, log, f"dense stage {k}")
         torch.save(net.state_dict(), os.path.join(args.work, f"dense{k + 1}.pth"))
-    return history, [(None, clone_state(net))]
+    return history, [(dense_name(args), clone_state(net))]
+
+
+def dense_name(args) -> str:
+    """The dense stage's network in the list: dense{R} after its R rounds (file tag -dense{R})."""
+    return f"dense{args.dense_rounds}"
 
 
 def focus_spec(text: str) -> tuple[int, float]:
@@ -965,21 +1006,42 @@ def export(ckpt: str, out: str, state_scale: float = 1.0):
         raise SystemExit(f"error: export.py refused {ckpt} (see above)")
 
 
+STAGE_WORDS = {"pocket": "the pocket stage after its training", "dense": "the dense stage after its round"}
+
+
+def describe(name: str) -> str:
+    """A shipped network's name in words: pocket3 -> 'the pocket stage after its training 3'."""
+    stage = name.rstrip("0123456789")
+    return f"{STAGE_WORDS[stage]} {name[len(stage):]}"
+
+
+def list_header(names) -> str:
+    """The comment at the top of the .models list for the shipped networks' names (None: one
+    network, no stage name)."""
+    if len(names) == 1:
+        return ("# One network, exported with the conflict priorities models/train.py chose (see\n"
+                "# models/README.md); eph-solve runs its ensemble on each, lowest makespan wins.\n")
+    return ("# Networks of one training run: " + ", ".join(names) + " (stage and training; see\n"
+            "# models/README.md), each exported with the conflict priorities models/train.py chose for\n"
+            "# it; eph-solve runs its ensemble on every file, lowest makespan wins.\n")
+
+
 def finish(net, shipped, args, history, started, log, torch) -> int:
-    """The priority choice and the exports for each shipped network [(k, state_dict)], and the one
-    .models list over all their files. The first network's files are --out and its variants
-    (checkpoint final.pth); network k's are --out's stem + `-pocket{k}` (final-pocket{k}.pth)."""
+    """The priority choice and the exports for each shipped network [(name, state_dict)], and the
+    one .models list over all their files. The first network's files are --out and its variants
+    (checkpoint final.pth); each later network's are --out's stem + `-{name}` (final-{name}.pth),
+    e.g. eph-pocket3.onnx and eph-dense3.onnx."""
     files, networks = [], []
-    for i, (k, state) in enumerate(shipped):
+    for i, (name, state) in enumerate(shipped):
         net.load_state_dict(state)
-        tag = "" if i == 0 else f"-pocket{k}"
+        tag = "" if i == 0 else f"-{name}"
         out_dir = args.work if i == 0 else os.path.join(args.work, f"choice{tag}")
         os.makedirs(out_dir, exist_ok=True)
         if len(shipped) > 1:
-            log(f"network {i + 1} of {len(shipped)}: the pocket stage after its training {k}")
+            log(f"network {i + 1} of {len(shipped)}: {describe(name)}")
         entry = finish_one(net, args, os.path.join(args.work, f"final{tag}.pth"), tagged_path(args.out, tag),
                            out_dir, log, torch)
-        entry["pocket_round"] = k
+        entry["network"] = name
         networks.append(entry)
         files += entry["files"]
     with open(os.path.join(args.work, "history.json"), "w") as f:
@@ -987,13 +1049,7 @@ def finish(net, shipped, args, history, started, log, torch) -> int:
                    "networks": networks, "seconds": time.time() - started}, f, indent=1)
     listing = list_path(args.out)
     with open(listing, "w") as f:
-        if len(shipped) == 1:
-            f.write("# One network, exported with the conflict priorities models/train.py chose (see\n"
-                    "# models/README.md); eph-solve runs its ensemble on each, lowest makespan wins.\n")
-        else:
-            f.write("# The pocket stage's network after its trainings " + ", ".join(str(k) for k, _ in shipped) +
-                    ", each exported\n# with the conflict priorities models/train.py chose for it (see "
-                    "models/README.md);\n# eph-solve runs its ensemble on every file, lowest makespan wins.\n")
+        f.write(list_header([name for name, _ in shipped]))
         for path in files:
             f.write(os.path.relpath(path, os.path.dirname(os.path.abspath(listing))) + "\n")
     log(f"done in {time.time() - started:.0f} s; models {' '.join(files)}, list {listing}")

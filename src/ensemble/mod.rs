@@ -33,7 +33,7 @@ pub use member::{run_member, Cut, MemberRun, MemberState, Stopped};
 
 use crate::error::{Error, Result};
 use crate::instance::Instance;
-use crate::network::native::{Evaluator, NativeNet, NetStats, Slot, CACHE_BYTES};
+use crate::network::native::{Evaluator, NativeNet, NetStats, Slot, CACHE_BYTES, LIST_CACHE_BYTES};
 use crate::network::SessionPool;
 use crate::observe::GoalFields;
 use crate::record::NoObserver;
@@ -307,7 +307,7 @@ type HeadOf = (usize, usize);
 /// network exported with several conflict priorities, like the shipped list), and for each model
 /// its (evaluator, head). A group computes and caches its shared work once for all its models,
 /// with results bit for bit those of the models alone ([`NativeNet::share_trunk`]); its cache
-/// budget is the sum of its models'.
+/// budget is the sum of its models' ([`model_cache_budget`]).
 fn evaluators(models: &[&SessionPool]) -> Result<(Vec<Evaluator>, Vec<HeadOf>)> {
     let nets: Vec<Arc<NativeNet>> = models.iter().map(|m| m.native()).collect::<Result<_>>()?;
     let mut groups: Vec<Vec<usize>> = Vec::new();
@@ -335,10 +335,17 @@ fn evaluators(models: &[&SessionPool]) -> Result<(Vec<Evaluator>, Vec<HeadOf>)> 
                     Arc::new(NativeNet::merge_heads(&members))
                 }
             };
-            Evaluator::new(net).with_cache_budget(CACHE_BYTES.saturating_mul(g.len()))
+            Evaluator::new(net)
+                .with_cache_budget(model_cache_budget(nets.len()).saturating_mul(g.len()))
         })
         .collect();
     Ok((evals, head_of))
+}
+
+/// Each model's cache budget in a solve of `models` models: [`CACHE_BYTES`], or an equal part of
+/// [`LIST_CACHE_BYTES`] when the list is longer. Outputs do not depend on it.
+fn model_cache_budget(models: usize) -> usize {
+    CACHE_BYTES.min(LIST_CACHE_BYTES / models.max(1))
 }
 
 fn independent(
@@ -399,6 +406,20 @@ mod tests {
             cut: None,
             log: None,
         }
+    }
+
+    #[test]
+    fn a_long_list_shares_one_cache_budget() {
+        // Up to eight models each keep the full budget (the eight-file list runs as before);
+        // twelve share the list's cap.
+        for n in [1, 4, 8] {
+            assert_eq!(model_cache_budget(n), CACHE_BYTES);
+        }
+        assert_eq!(
+            model_cache_budget(12) * 12,
+            LIST_CACHE_BYTES - LIST_CACHE_BYTES % 12
+        );
+        assert!(model_cache_budget(12) < CACHE_BYTES);
     }
 
     #[test]

@@ -24,6 +24,11 @@ const GENERATION_STEPS: u64 = 8;
 /// four-model list was killed for memory. Results are a pure function of their keys, so this
 /// changes only how much is recomputed, never a number.
 pub const CACHE_BYTES: usize = 1 << 30;
+/// Cap on the caches of all the models of one solve together: a longer list shares it out, each
+/// model an equal part. Why: at 256 agents the eight-file list, with its 8 GiB, peaks at 17.3 GB
+/// on a 23 GB machine, and twelve files at [`CACHE_BYTES`] each could add 4 GiB more. Eight files
+/// or fewer keep their full budget, so they run as before.
+pub const LIST_CACHE_BYTES: usize = 8 * CACHE_BYTES;
 const SELF: u8 = 255;
 /// Patches per matrix product: the gathered rows stay in the core's cache.
 const CHUNK: usize = 96;

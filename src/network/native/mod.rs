@@ -25,7 +25,7 @@ pub mod proto;
 
 mod eval;
 
-pub use eval::{Evaluator, NativePolicy, NetStats, Slot, CACHE_BYTES};
+pub use eval::{Evaluator, NativePolicy, NetStats, Slot, CACHE_BYTES, LIST_CACHE_BYTES};
 
 use gemm::{same_bits, Packed};
 
