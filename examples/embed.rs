@@ -16,7 +16,7 @@ fn main() -> eph::Result<()> {
     let robots = at([(0, 0), (8, 0), (0, 21), (8, 21)]);
     let picks = at([(2, 6), (6, 6), (2, 15), (6, 15)]);
 
-    // Load the models once (the shipped list: two networks, four conflict priorities each; a
+    // Load the models once (the shipped list: three networks, four conflict priorities each; a
     // single .onnx works the same with Planner::load); a Problem keeps the per-goal data for every
     // later solve.
     let list = concat!(env!("CARGO_MANIFEST_DIR"), "/models/eph.models");

@@ -2170,15 +2170,20 @@ fn models_that_share_a_trunk_give_the_runs_of_each_model_alone() {
             eph::network::native::NativeNet::from_onnx(&bytes).unwrap()
         })
         .collect();
-    // Two trained networks (the pocket stage after its first and its last training), each exported
-    // with its own priorities: two trunks, each shared by its own files, so one solve of the list
-    // runs two shared networks side by side.
+    // Three trained networks (the pocket stage after its first and its last training, the dense
+    // stage after its last round), each exported with its own priorities: three trunks, each
+    // shared by its own files, so one solve of the list runs three shared networks side by side.
     let refs: Vec<_> = nets.iter().collect();
     assert!(eph::network::native::NativeNet::share_trunk(&refs).is_none());
-    let (first, second): (Vec<_>, Vec<_>) =
-        refs.iter().copied().partition(|n| n.same_trunk(&nets[0]));
-    assert!(!second.is_empty(), "models/eph.models lists two networks");
-    for group in [&first, &second] {
+    let mut groups: Vec<Vec<&eph::network::native::NativeNet>> = Vec::new();
+    for n in &refs {
+        match groups.iter_mut().find(|g| g[0].same_trunk(n)) {
+            Some(g) => g.push(n),
+            None => groups.push(vec![n]),
+        }
+    }
+    assert_eq!(groups.len(), 3, "models/eph.models lists three networks");
+    for group in &groups {
         let shared = eph::network::native::NativeNet::share_trunk(group).expect("one trunk");
         assert_eq!(shared.state_heads(), group.len());
     }

@@ -2,10 +2,10 @@
 //!
 //! `--model` takes `.onnx` files and `.models` list files, in order. A list file names one
 //! model per line, relative to the list's own folder; blank lines and `#` comments are ignored.
-//! The shipped default, `models/eph.models`, lists two trained networks (the training run's
-//! pocket stage after its first and its third training), each exported with the conflict
-//! priorities the run chose for it (see `models/README.md`); a single `.onnx` runs exactly the
-//! reference's ensemble.
+//! The shipped default, `models/eph.models`, lists three trained networks (the training run's
+//! pocket stage after its first and its third training, and its dense stage after its third
+//! round), each exported with the conflict priorities the run chose for it (see
+//! `models/README.md`); a single `.onnx` runs exactly the reference's ensemble.
 //!
 //! ```
 //! # fn main() -> eph::Result<()> {
