@@ -631,8 +631,8 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--dense-min-agents", type=int, default=12, metavar="N",
                     help="dense stage: smallest team (teams up to --dense-max-agents, on a log scale)")
     ap.add_argument("--dense-max-agents", type=int, default=32, metavar="N",
-                    help="dense stage: largest team (32: on a 40x40 map at density 0.3 the expert still labels "
-                         "most states; 64 measured worse, see the model card)")
+                    help="dense stage: largest team (32, the shipped arm's; the arms up to 64 agents solved fewer "
+                         "of the list's failures, see the model card)")
     ap.add_argument("--dense-rounds", type=int, default=3, metavar="R", help="dense stage: DAgger rounds")
     ap.add_argument("--dense-episodes", type=int, default=250,
                     help="dense stage: episodes per round (--expert-share of them expert-driven)")
@@ -849,9 +849,10 @@ def pocket_stage(net, args, first: int, history, log, torch):
     (--pocket-stage) and the split form on its polished weights (--pocket-stage-from) agree.
 
     Returns the history and the networks to ship: ("pocket{k}", state_dict) after each of its
-    trainings k in --ship-rounds (also saved as pocket{k}.pth). Why more than the last: the further rounds solve
-    more congested instances, but the first training's network keeps some structured-map instances
-    a few steps shorter, and the ensemble keeps the best of both per instance (model card)."""
+    trainings k in --ship-rounds (also saved as pocket{k}.pth). Why more than the last: the further
+    rounds solve more congested instances, but the first training's network keeps some
+    structured-map instances a few steps shorter, and the ensemble keeps the best of both per
+    instance (model card)."""
     shipped = []
 
     def keep(k):
