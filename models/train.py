@@ -765,10 +765,7 @@ def main(argv=None) -> int:
         if args.dense_stage_from:
             history, shipped = dense_stage(net, args, [], log, torch)
         else:
-            history, shipped = pocket_stage(net, args, args.first, [], log, torch)
-            if args.dense_stage:
-                history, dense = dense_stage(net, args, history, log, torch)
-                shipped += dense
+            history, shipped = pocket_and_dense(net, args, args.first, [], log, torch)
         torch.save(net.state_dict(), os.path.join(args.work, "trained.pth"))
         return finish(net, shipped, args, history, started, log, torch)
     if finish_from:
@@ -812,10 +809,7 @@ def main(argv=None) -> int:
         polish(net, rounds, torch, args, log)
     if args.pocket_stage:
         torch.save(net.state_dict(), os.path.join(args.work, "polished.pth"))
-        history, shipped = pocket_stage(net, args, first, history, log, torch)
-        if args.dense_stage:
-            history, dense = dense_stage(net, args, history, log, torch)
-            shipped += dense
+        history, shipped = pocket_and_dense(net, args, first, history, log, torch)
     else:
         shipped = [(None, clone_state(net))]
     torch.save(net.state_dict(), os.path.join(args.work, "trained.pth"))
@@ -843,6 +837,16 @@ def clone_state(net) -> dict:
     return {k: v.detach().clone() for k, v in net.state_dict().items()}
 
 
+def pocket_and_dense(net, args, first: int, history, log, torch):
+    """The pocket stage, then (unless --no-dense-stage) the dense stage from its last network: the
+    networks to ship from both, in the list's order."""
+    history, shipped = pocket_stage(net, args, first, history, log, torch)
+    if args.dense_stage:
+        history, dense = dense_stage(net, args, history, log, torch)
+        shipped += dense
+    return history, shipped
+
+
 def pocket_stage(net, args, first: int, history, log, torch):
     """Fresh pocket episodes (expert-driven, then DAgger with the same model) and --pocket-steps on
     them alone. Like the polish it has its own Adam, schedule and batch order, so the one-command run
@@ -853,12 +857,12 @@ def pocket_stage(net, args, first: int, history, log, torch):
     rounds solve more congested instances, but the first training's network keeps some
     structured-map instances a few steps shorter, and the ensemble keeps the best of both per
     instance (model card)."""
-    shipped = []
+    kept = {}
 
     def keep(k):
         if k in args.ship_rounds:
-            shipped.append((f"pocket{k}", clone_state(net)))
-            torch.save(shipped[-1][1], os.path.join(args.work, f"pocket{k}.pth"))
+            kept[k] = clone_state(net)
+            torch.save(kept[k], os.path.join(args.work, f"pocket{k}.pth"))
 
     rng = np.random.default_rng(args.seed)
     opt = torch.optim.Adam(net.parameters(), lr=args.pocket_lr)
@@ -890,8 +894,7 @@ def pocket_stage(net, args, first: int, history, log, torch):
         way = per_round(args.pocket_way_weight, k - 2)
         train_fresh(net, rounds, rng, torch, args, steps, way, log, "pocket stage")
         keep(k)
-    shipped.sort(key=lambda ks: args.ship_rounds.index(int(ks[0][len("pocket"):])))
-    return history, shipped
+    return history, [(f"pocket{k}", kept[k]) for k in args.ship_rounds]
 
 
 def train_fresh(net, rounds, rng, torch, args, steps: int, way: float, log, name: str):
