@@ -29,7 +29,8 @@
 //!   from one thread or several (it is `Send + Sync`; share it with an `Arc`).
 //! - [`planner::SolveOptions`]: the ensemble ([`ensemble::Preset`] or your own
 //!   [`ensemble::MemberConfig`]s), one member only, the step cap, the worker threads, and
-//!   whether LaCAM finishes a plan that every member failed ([`ensemble::finish`], opt-in).
+//!   whether LaCAM finishes a plan that every member failed, or shortens the ensemble's
+//!   ([`ensemble::finish`], opt-in).
 //!   [`Planner::check`](planner::Planner::check) validates options without solving.
 //! - [`planner::Outcome`]: the validated [`solution::Solution`] (paths, makespan, sum of costs,
 //!   the selected member, and for a failure its [`solution::diagnose`] diagnosis) and every

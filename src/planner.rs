@@ -210,9 +210,9 @@ pub struct SolveOptions {
     /// recordings need no second rollout. Skipped (logs stay `None`) where the logs of all members
     /// would take more than [`MAX_LOG_BYTES`].
     pub log_steps: bool,
-    /// When every member fails, continue the closest ones with LaCAM from where they stopped
-    /// making progress (`ensemble::finish`; not in the reference). Off by default: the paper's
-    /// method as published.
+    /// Continue the failed members with LaCAM from where they stopped making progress, when
+    /// every member fails or when that is shorter than the ensemble's plan (`ensemble::finish`;
+    /// not in the reference). Off by default: the paper's method as published.
     pub finish: bool,
 }
 

@@ -37,8 +37,9 @@ pub struct InstanceResult {
     pub left: Option<usize>,
     #[serde(skip_serializing_if = "Option::is_none")]
     pub walled_in: Option<usize>,
-    /// Set when every member failed and LaCAM finished the plan (`SolveOptions::finish`); then
-    /// `left` and `walled_in` describe the members' own closest episode.
+    /// Set when LaCAM finished the plan (`SolveOptions::finish`): every member failed (then
+    /// `left` and `walled_in` describe the members' own closest episode), or it was shorter than
+    /// the ensemble's plan (`finish.shortened`).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub finish: Option<crate::ensemble::finish::Finish>,
     /// Leave-one-out passes (self passes included) over all member steps, before sharing: the
@@ -105,6 +106,8 @@ pub struct SettingSummary {
     pub failures_walled_in: usize,
     /// Instances that LaCAM finished after every member failed (counted as successes).
     pub finished: usize,
+    /// Instances where LaCAM's continuation was shorter than the ensemble's successful plan.
+    pub shortened: usize,
     /// Each model alone, where every instance has [`InstanceResult::per_model`].
     #[serde(skip_serializing_if = "Option::is_none")]
     pub per_model: Option<Vec<ModelSummary>>,
@@ -247,7 +250,14 @@ pub fn summarise(
             .iter()
             .filter(|r| !r.success && r.walled_in.is_some_and(|w| w > 0))
             .count(),
-        finished: results.iter().filter(|r| r.finish.is_some()).count(),
+        finished: results
+            .iter()
+            .filter(|r| r.finish.as_ref().is_some_and(|f| f.shortened.is_none()))
+            .count(),
+        shortened: results
+            .iter()
+            .filter(|r| r.finish.as_ref().is_some_and(|f| f.shortened.is_some()))
+            .count(),
         per_model: per_model_summary(&results),
         results,
     }

@@ -72,9 +72,9 @@ pub struct BenchArgs {
     #[arg(long, value_name = "SECONDS")]
     pub time_limit: Option<f64>,
 
-    /// When every member fails, finish the plan with LaCAM from where the closest members
-    /// stopped making progress (not in the reference or the paper; results say which instances
-    /// it finished).
+    /// Finish the plan with LaCAM from where members stopped making progress, when every member
+    /// fails or when that is shorter than the ensemble's plan (not in the reference or the
+    /// paper; results say which instances it finished and which it shortened).
     #[arg(long)]
     pub finish: bool,
 
@@ -440,12 +440,27 @@ fn print_table(summaries: &[SettingSummary], paper: bool) {
                 s.failures_walled_in
             );
         }
-        let finished = short_names(&s.results, |r| r.finish.is_some());
+        let by_lacam = |shortened: bool| {
+            short_names(&s.results, |r| {
+                r.finish
+                    .as_ref()
+                    .is_some_and(|f| f.shortened.is_some() == shortened)
+            })
+        };
+        let finished = by_lacam(false);
         if !finished.is_empty() {
             println!(
                 "  {} finished by LaCAM after every member failed ({})",
                 finished.len(),
                 finished.join(" ")
+            );
+        }
+        let shortened = by_lacam(true);
+        if !shortened.is_empty() {
+            println!(
+                "  {} shortened by LaCAM ({})",
+                shortened.len(),
+                shortened.join(" ")
             );
         }
     }

@@ -64,9 +64,10 @@ pub struct SolveArgs {
     #[arg(long, value_name = "SECONDS")]
     pub time_limit: Option<f64>,
 
-    /// When every member fails, finish the plan with LaCAM from where the closest members
-    /// stopped making progress (not in the reference or the paper; status "finished"). Traces
-    /// and recordings show the members' own episodes, so they do not go with it.
+    /// Finish the plan with LaCAM from where members stopped making progress: when every member
+    /// fails (status "finished"), or when that is shorter than the ensemble's plan (status
+    /// "shortened"). Not in the reference or the paper. Traces and recordings show the members'
+    /// own episodes, so they do not go with it.
     #[arg(long, conflicts_with_all = ["trace", "file", "connect", "spawn"])]
     pub finish: bool,
 
@@ -234,6 +235,7 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         chosen.name(),
         match solution.status {
             "finished" => "finished by LaCAM",
+            "shortened" => "shortened by LaCAM",
             _ if solution.success => "success",
             _ => "no success",
         },
@@ -268,8 +270,12 @@ pub fn run(args: &SolveArgs) -> Result<Outcome> {
         eprintln!("{}", diagnosis_line(d, solution));
     }
     if let Some(f) = &solution.finish {
+        let why = match f.shortened {
+            Some(own) => format!("shortened: the ensemble's plan took {own} steps"),
+            None => "finished: every member failed".to_string(),
+        };
         eprintln!(
-            "  finished: every member failed; LaCAM continued member {} from step {} ({} more steps, {} search(es)): success in {} steps",
+            "  {why}; LaCAM continued member {} from step {} ({} more steps, {} search(es)): success in {} steps",
             f.member, f.handover, f.planned, f.searches, solution.makespan
         );
     }

@@ -1,17 +1,20 @@
-//! Finishing a failed ensemble with LaCAM: opt-in, and not part of the reference or the paper.
+//! Finishing an ensemble's plan with LaCAM: opt-in, and not part of the reference or the paper.
 //!
 //! When no member reaches the goals within the cap, the usual end is a few agents walled in by
 //! agents parked on their own goals (`solution::diagnose`): the learned policy has done most of
 //! the work and stalls on the last moves, because conflict resolution never displaces an agent
-//! that stays. The finisher takes each member's state at the step where its count of agents on
-//! goal first reached its maximum (where it stopped making progress), plans the rest with LaCAM
-//! (whose PIBT pushes parked agents aside and lets them come back) and keeps the shortest whole
-//! plan that fits the cap.
+//! that stays. The finisher takes each failed member's state at the step where its count of
+//! agents on goal first reached its maximum (where it stopped making progress), plans the rest
+//! with LaCAM (whose PIBT pushes parked agents aside and lets them come back) and keeps the
+//! shortest whole plan that fits the cap.
 //!
-//! It runs only after every member has failed, so a solve that succeeds is exactly the
-//! reference's; with it a solve never succeeds less often, nor later. It is deterministic: no
-//! randomness beyond LaCAM's fixed seed, and node limits rather than time decide when a search
-//! gives up (unless the solve itself has a time limit).
+//! The same stall can make a member that does succeed late: one member frees the walled-in agent
+//! after a long wait while the others stall. So where some member succeeded, the finisher runs
+//! too and replaces the selected plan only with a strictly shorter one ("shortened"); where the
+//! selected plan is already at its lower bound no search can be shorter, and none runs. With it
+//! a solve never succeeds less often, nor later. It is deterministic: no randomness beyond
+//! LaCAM's fixed seed, and node limits rather than time decide when a search gives up (unless the
+//! solve itself has a time limit).
 
 use std::collections::HashSet;
 use std::time::Instant;
@@ -37,6 +40,9 @@ pub struct Finish {
     /// LaCAM searches run, and how many of them gave up at the node limit.
     pub searches: usize,
     pub gave_up: usize,
+    /// The steps of the ensemble's own selected plan, where some member succeeded and the
+    /// finisher found a shorter one (None: every member failed).
+    pub shortened: Option<usize>,
     /// Positions at t = 0..=handover + planned, `[t][agent]`.
     #[serde(skip)]
     pub trajectory: Vec<Vec<Pos>>,
@@ -50,8 +56,9 @@ const NODE_BYTES_PER_AGENT: usize = 24;
 const MAX_GAVE_UP: usize = 8;
 
 /// Continues the failed runs with LaCAM (see the module doc) and returns the shortest whole plan
-/// within `max_steps`, ties to the earliest hand-over, then to the lowest member index. None
-/// when a run succeeded (nothing to finish) or no search found a plan that fits.
+/// within `max_steps` and, where some run succeeded, strictly shorter than the shortest success;
+/// ties to the earliest hand-over, then to the lowest member index. None when no search found
+/// such a plan.
 ///
 /// ```
 /// use std::sync::Arc;
@@ -90,15 +97,19 @@ pub fn finish(
     max_steps: usize,
     deadline: Option<Instant>,
 ) -> Option<Finish> {
-    if runs.iter().any(|r| r.success) || goals.is_empty() {
+    if goals.is_empty() {
         return None;
     }
+    // What a plan must beat: the ensemble's own choice (the shortest success), else the cap.
+    let own = runs.iter().filter(|r| r.success).map(|r| r.steps).min();
+    let beat = own.map_or(max_steps + 1, |s| s.min(max_steps + 1));
     // One candidate per run: its hand-over step and a lower bound on the whole makespan from
     // there (the farthest agent's distance), tried in order of that bound so that the search
     // can stop once no later candidate can be shorter.
     let mut candidates: Vec<(usize, usize, usize)> = runs
         .iter()
         .enumerate()
+        .filter(|(_, r)| !r.success)
         .filter_map(|(k, r)| {
             let h = handover(&r.trajectory, goals)?;
             let far = r.trajectory[h]
@@ -116,7 +127,7 @@ pub fn finish(
     let (mut searches, mut gave_up) = (0, 0);
     let mut best: Option<(usize, usize, usize, Vec<Vec<Pos>>)> = None;
     for (bound, h, k) in candidates {
-        let limit = best.as_ref().map_or(max_steps + 1, |b| b.0);
+        let limit = best.as_ref().map_or(beat, |b| b.0);
         if bound >= limit || gave_up >= MAX_GAVE_UP {
             break;
         }
@@ -147,6 +158,7 @@ pub fn finish(
         planned: total - h,
         searches,
         gave_up,
+        shortened: own,
         trajectory,
     })
 }
@@ -235,7 +247,7 @@ mod tests {
     }
 
     #[test]
-    fn takes_the_shortest_whole_plan_and_leaves_successes_alone() {
+    fn takes_the_shortest_whole_plan_and_beats_a_success_only_strictly() {
         let grid = Arc::new(Grid::open(3, 3));
         let goals = vec![Pos::new(2, 2), Pos::new(0, 0)];
         let fields = GoalFields::new(grid.clone(), &goals);
@@ -269,8 +281,29 @@ mod tests {
         // The same state reached by two members is searched once (ties to the first).
         let (_, f) = total(&[still.clone(), still.clone()]).unwrap();
         assert_eq!((f.member, f.searches), (0, 1));
-        let mut ok = still;
+        assert_eq!(f.shortened, None, "every member failed");
+        // A success is replaced only by a strictly shorter plan: `still` continues in 4 steps,
+        // which beats a success in 5 but not one in 4.
+        let mut ok = still.clone();
         ok.success = true;
-        assert_eq!(finish(&grid, &fields, &goals, &[ok], 10, None), None);
+        assert_eq!(
+            finish(&grid, &fields, &goals, &[ok.clone()], 10, None),
+            None
+        );
+        let f = finish(
+            &grid,
+            &fields,
+            &goals,
+            &[ok.clone(), still.clone()],
+            10,
+            None,
+        )
+        .expect("shorter than the success in 5");
+        assert_eq!(
+            (f.member, f.handover + f.planned, f.shortened),
+            (1, 4, Some(5))
+        );
+        ok.steps = 4;
+        assert_eq!(finish(&grid, &fields, &goals, &[ok, still], 10, None), None);
     }
 }

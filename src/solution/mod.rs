@@ -46,7 +46,7 @@ pub struct Solution {
     pub sum_of_costs: usize,
     pub selected_member: usize,
     /// "success", "no success", "time limit" (the solve's time limit ran out; the plan is the
-    /// best found so far) or "finished" (see `finish`).
+    /// best found so far), "finished" or "shortened" (see `finish`).
     pub status: &'static str,
     /// Per agent, `[row, col]` at t = 0..=makespan.
     pub paths: Vec<Vec<[i32; 2]>>,
@@ -58,8 +58,9 @@ pub struct Solution {
     /// [`diagnose`]); `member` is an index in `members`' numbering.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub diagnosis: Option<diagnose::Diagnosis>,
-    /// Set when every member failed and LaCAM finished the plan (`--finish`): the plan is the
-    /// member `finish.member`'s first `finish.handover` steps, then LaCAM's (status "finished").
+    /// Set when LaCAM finished the plan (`--finish`): the plan is the member `finish.member`'s
+    /// first `finish.handover` steps, then LaCAM's. Status "finished" where every member failed,
+    /// "shortened" where the ensemble's own plan (`finish.shortened` steps) was longer.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub finish: Option<Finish>,
 }
@@ -117,7 +118,11 @@ impl Solution {
     pub fn finished(&mut self, goals: &[Pos], mut done: Finish, member: usize) {
         let paths = agent_paths(&done.trajectory);
         self.success = true;
-        self.status = "finished";
+        self.status = if done.shortened.is_some() {
+            "shortened"
+        } else {
+            "finished"
+        };
         self.makespan = done.trajectory.len() - 1;
         self.sum_of_costs = sum_of_costs(&paths, goals);
         self.paths = cells(&paths);
@@ -221,5 +226,46 @@ mod tests {
         ];
         assert_eq!(sum_of_costs(&paths, &g), 2 + 2);
         assert_eq!(plan_text(&paths).lines().next(), Some("0:(0,0),(1,1),"));
+    }
+
+    #[test]
+    fn a_finished_plan_says_whether_it_rescued_or_shortened() {
+        let goals = [Pos::new(0, 1)];
+        let at = |c| vec![Pos::new(0, c)];
+        // The member succeeds in 3 steps; LaCAM's continuation takes 1.
+        let run = MemberRun {
+            success: true,
+            steps: 3,
+            num_comm: 0,
+            arrived: 1,
+            trajectory: vec![at(0), at(0), at(0), at(1)],
+            stopped: None,
+            cut: None,
+            log: None,
+        };
+        let plan = Finish {
+            member: 0,
+            handover: 0,
+            planned: 1,
+            searches: 1,
+            gave_up: 0,
+            shortened: None,
+            trajectory: vec![at(0), at(1)],
+        };
+        for (shortened, status) in [(Some(3), "shortened"), (None, "finished")] {
+            let runs = std::slice::from_ref(&run);
+            let mut s = Solution::new("t", &goals, 8, &[MemberConfig::PLAIN], runs, 0);
+            assert_eq!((s.status, s.makespan), ("success", 3));
+            s.finished(
+                &goals,
+                Finish {
+                    shortened,
+                    ..plan.clone()
+                },
+                0,
+            );
+            assert_eq!((s.status, s.makespan, s.success), (status, 1, true));
+            assert_eq!(s.paths, vec![vec![[0, 0], [0, 1]]]);
+        }
     }
 }
