@@ -440,28 +440,19 @@ fn print_table(summaries: &[SettingSummary], paper: bool) {
                 s.failures_walled_in
             );
         }
-        let by_lacam = |shortened: bool| {
-            short_names(&s.results, |r| {
+        // LaCAM's plans: those it completed after every member failed, and those it shortened.
+        for (shortened, what) in [
+            (false, "finished by LaCAM after every member failed"),
+            (true, "shortened by LaCAM"),
+        ] {
+            let names = short_names(&s.results, |r| {
                 r.finish
                     .as_ref()
                     .is_some_and(|f| f.shortened.is_some() == shortened)
-            })
-        };
-        let finished = by_lacam(false);
-        if !finished.is_empty() {
-            println!(
-                "  {} finished by LaCAM after every member failed ({})",
-                finished.len(),
-                finished.join(" ")
-            );
-        }
-        let shortened = by_lacam(true);
-        if !shortened.is_empty() {
-            println!(
-                "  {} shortened by LaCAM ({})",
-                shortened.len(),
-                shortened.join(" ")
-            );
+            });
+            if !names.is_empty() {
+                println!("  {} {what} ({})", names.len(), names.join(" "));
+            }
         }
     }
 }
