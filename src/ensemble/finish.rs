@@ -100,9 +100,10 @@ pub fn finish(
     if goals.is_empty() {
         return None;
     }
-    // What a plan must beat: the ensemble's own choice (the shortest success), else the cap.
+    // What a plan must beat: the ensemble's own choice (the shortest success, within the cap by
+    // definition), else the cap.
     let own = runs.iter().filter(|r| r.success).map(|r| r.steps).min();
-    let beat = own.map_or(max_steps + 1, |s| s.min(max_steps + 1));
+    let beat = own.unwrap_or(max_steps + 1);
     // One candidate per run: its hand-over step and a lower bound on the whole makespan from
     // there (the farthest agent's distance), tried in order of that bound so that the search
     // can stop once no later candidate can be shorter.
