@@ -1061,6 +1061,13 @@ fn invalid_flag_combinations_exit_2() {
     let blank = dir.join("blank.models");
     std::fs::write(&blank, "# no models\n").unwrap();
     let blank = s(&blank).to_string();
+    let gap = dir.join("gap.models");
+    std::fs::write(&gap, format!("{model}\nnowhere.onnx\n")).unwrap();
+    let gap = s(&gap).to_string();
+    let gap_error = format!(
+        "gap.models:2:1: `nowhere.onnx` is not a file (looked for {})",
+        dir.join("nowhere.onnx").display()
+    );
     // One past the default list's last member (eph-structured: 15 per model).
     let shipped = shipped_models().len();
     let members = 15 * shipped;
@@ -1110,6 +1117,10 @@ fn invalid_flag_combinations_exit_2() {
         (
             vec!["--scen", &sc, "--max-steps", "5", "--model", &blank],
             "blank.models: the model list names no model",
+        ),
+        (
+            vec!["--scen", &sc, "--max-steps", "5", "--model", &gap],
+            &gap_error,
         ),
         (
             vec![

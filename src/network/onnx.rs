@@ -50,7 +50,7 @@ impl OnnxModel {
             .map_err(|e| Error::Model {
                 path: path.clone(),
                 message: format!("cannot read the file: {e}"),
-                fix: "check the --model path (default: models/eph.onnx of the repository)".into(),
+                fix: "check the --model path (default: models/eph.models of the repository)".into(),
             })?
             .into();
         if bytes.is_empty() {

@@ -12,6 +12,10 @@
 //! let dir = std::env::temp_dir().join(format!("eph-set-doc-{}", std::process::id()));
 //! std::fs::create_dir_all(&dir).unwrap();
 //! std::fs::write(dir.join("team.models"), "# priorities\na.onnx\n\nsub/b.onnx\n").unwrap();
+//! std::fs::create_dir_all(dir.join("sub")).unwrap();
+//! for f in ["a.onnx", "sub/b.onnx"] {
+//!     std::fs::write(dir.join(f), "").unwrap(); // a real list names exported models
+//! }
 //! let files = eph::network::set::model_files(&[dir.join("team.models")])?;
 //! assert_eq!(files, vec![dir.join("a.onnx"), dir.join("sub/b.onnx")]);
 //! # std::fs::remove_dir_all(&dir).unwrap();
@@ -28,8 +32,9 @@ pub const LIST_EXTENSION: &str = "models";
 
 /// Expands `.models` list files (one level: a list may not name another list) and keeps other
 /// paths as they are. Errors: [`Error::Io`] for an unreadable list, [`Error::Parse`] (file and
-/// line) for a list entry that names a list, and [`Error::Usage`] when nothing is left. Whether
-/// the named files exist and follow the contract is checked when they are loaded.
+/// line) for a list entry that names a list or a file that is not there, and [`Error::Usage`]
+/// when nothing is left. Whether the named files follow the contract is checked when they are
+/// loaded.
 pub fn model_files<P: AsRef<Path>>(args: &[P]) -> Result<Vec<PathBuf>> {
     let mut out = Vec::new();
     for arg in args {
@@ -55,6 +60,14 @@ pub fn model_files<P: AsRef<Path>>(args: &[P]) -> Result<Vec<PathBuf>> {
                     Location::new(arg, k + 1, 1),
                     format!("`{entry}` is itself a model list"),
                     "list .onnx files only (lists do not nest)",
+                ));
+            }
+            // Checked here, not at load time, so that the error can name the list's line.
+            if !path.is_file() {
+                return Err(Error::parse(
+                    Location::new(arg, k + 1, 1),
+                    format!("`{entry}` is not a file (looked for {})", path.display()),
+                    "list paths are relative to the list's own folder; fix the line or the file",
                 ));
             }
             out.push(path);
@@ -91,6 +104,9 @@ mod tests {
     fn lists_expand_in_order_relative_to_their_folder() {
         let d = dir("order");
         std::fs::write(d.join("x.models"), "b.onnx # second\n  c.onnx  \n").unwrap();
+        for f in ["b.onnx", "c.onnx"] {
+            std::fs::write(d.join(f), "").unwrap();
+        }
         let got = model_files(&[d.join("a.onnx"), d.join("x.models"), d.join("z.onnx")]).unwrap();
         assert_eq!(
             got,
@@ -107,6 +123,7 @@ mod tests {
     #[test]
     fn bad_lists_name_the_file_and_line() {
         let d = dir("bad");
+        std::fs::write(d.join("a.onnx"), "").unwrap();
         std::fs::write(d.join("nest.models"), "a.onnx\nother.models\n").unwrap();
         let e = model_files(&[d.join("nest.models")])
             .unwrap_err()
@@ -118,6 +135,12 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("names no model"), "{e}");
+        std::fs::write(d.join("gap.models"), "a.onnx\n\nb.onnx\n").unwrap();
+        let e = model_files(&[d.join("gap.models")])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("gap.models:3"), "{e}");
+        assert!(e.contains("`b.onnx` is not a file"), "{e}");
         let e = model_files(&[d.join("missing.models")]).unwrap_err();
         assert!(matches!(e, Error::Io { .. }), "{e}");
         assert!(model_files::<PathBuf>(&[]).is_err());
