@@ -94,6 +94,9 @@ impl Action {
     }
 }
 
+/// The [`Grid::regions`] label of a blocked cell.
+pub const NO_REGION: u32 = u32::MAX;
+
 /// A rectangular 4-connected grid. Cells are stored row-major; `true` = blocked.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct Grid {
@@ -216,6 +219,32 @@ impl Grid {
         self.blocked.iter().filter(|b| !**b).count()
     }
 
+    /// The 4-connected region of every cell: free cells get 0, 1, ... in the row-major order of
+    /// each region's first cell, blocked cells [`NO_REGION`]. Two free cells are connected exactly
+    /// when their labels are equal, so one pass answers every start–goal reachability question.
+    pub fn regions(&self) -> Vec<u32> {
+        let mut label = vec![NO_REGION; self.len()];
+        let mut stack = Vec::new();
+        let mut next = 0u32;
+        for seed in 0..self.len() {
+            if self.blocked[seed] || label[seed] != NO_REGION {
+                continue;
+            }
+            label[seed] = next;
+            stack.push(seed);
+            while let Some(i) = stack.pop() {
+                self.for_each_neighbour(i, |j| {
+                    if !self.blocked[j] && label[j] == NO_REGION {
+                        label[j] = next;
+                        stack.push(j);
+                    }
+                });
+            }
+            next += 1;
+        }
+        label
+    }
+
     /// Rows as strings of `.` (free) and `@` (blocked), the test-set JSON convention.
     pub fn to_rows(&self) -> Vec<String> {
         self.blocked
@@ -228,6 +257,19 @@ impl Grid {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn regions_label_connected_free_cells_alike() {
+        // .@.
+        // .@.
+        // ...   one region (around the bottom), then a blocked column splits the top row.
+        let g = Grid::new(3, 3, [0, 1, 0, 0, 1, 0, 0, 0, 0].map(|b| b == 1).to_vec());
+        let r = g.regions();
+        assert_eq!(r[1], NO_REGION);
+        assert!(r.iter().filter(|&&l| l != NO_REGION).all(|&l| l == 0));
+        let split = Grid::new(2, 3, [0, 1, 0, 0, 1, 0].map(|b| b == 1).to_vec());
+        assert_eq!(split.regions(), vec![0, NO_REGION, 1, 0, NO_REGION, 1]);
+    }
 
     #[test]
     fn actions_round_trip() {

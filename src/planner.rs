@@ -106,13 +106,7 @@ impl Problem {
         for (a, &s) in instance.starts.iter().enumerate() {
             let d = fields.distance(a, s);
             if d == UNREACHABLE {
-                return Err(Error::instance(
-                    format!(
-                        "agent {a}'s goal {} cannot be reached from its start {s} by 4-connected moves",
-                        instance.goals[a]
-                    ),
-                    format!("put agent {a}'s start and goal in the same connected region of free cells"),
-                ));
+                return Err(crate::instance::unreachable(a, s, instance.goals[a]));
             }
             distances.push(d);
         }

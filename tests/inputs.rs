@@ -453,8 +453,11 @@ fn malformed_scen_and_map_files_exit_2_with_locations() {
         ],
         &[],
     );
+    // Named at the agent's line and its goal field, in the file's own x/y terms.
     assert!(
-        err.contains("agent 0's goal (row 0, col 2) cannot be reached"),
+        err.contains(
+            "s.scen:2:17): agent 0's goal (x 2, y 0) cannot be reached from its start (x 0, y 0)"
+        ),
         "{err}"
     );
 }
@@ -817,7 +820,7 @@ fn solve_rejects_bad_input_files_with_exit_2_and_writes_nothing() {
         (vec!["--instances", s(&big_coord), "--index", "0"], "instances[0]: agent 0's start (row 0, col -2147483648) is outside the 1x2 grid"),
         (vec!["--instances", s(&no_agents), "--index", "0"], "instances[0]: the instance has no agents"),
         (vec!["--instances", s(&dup_goal), "--index", "0"], "instances[0]: agents 0 and 1 have the same goal (row 0, col 2)"),
-        (vec!["--instances", s(&unreach), "--index", "0"], "agent 0's goal (row 0, col 2) cannot be reached from its start (row 0, col 0)"),
+        (vec!["--instances", s(&unreach), "--index", "0"], "unreach.json): instances[0]: agent 0's goal (row 0, col 2) cannot be reached from its start (row 0, col 0)"),
         (vec!["--instances", s(&letters), "--index", "0"], "letter.json: grid[0] character 2 is '#', not a map letter"),
         (vec!["--instances", s(&rows), "--index", "0"], "rows.json: grid has 1 rows, expected map_height 2"),
         (vec!["--instances", s(&starts_type), "--index", "0"], "type.json:1:98: invalid test-set JSON: invalid type: string \"0,0\", expected a sequence"),

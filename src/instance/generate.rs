@@ -21,7 +21,7 @@ use std::path::{Path, PathBuf};
 use super::movingai::{map_text, MAX_MAP_CELLS};
 use super::Instance;
 use crate::error::{Error, Result};
-use crate::grid::{Grid, Pos};
+use crate::grid::{Grid, Pos, NO_REGION};
 
 /// Small, fast, portable PRNG: xoshiro256** (Blackman & Vigna) with its state filled by
 /// SplitMix64 from a 64-bit seed.
@@ -357,33 +357,26 @@ fn place_agents(grid: &Grid, n: usize, rng: &mut Rng) -> Result<(Vec<Pos>, Vec<P
 /// Blocks every free cell outside the largest 4-connected free region (ties: first found in
 /// row-major order). Returns that region's size.
 fn keep_largest_region(h: usize, w: usize, blocked: &mut [bool]) -> usize {
-    const NONE: u32 = u32::MAX;
-    let shape = Grid::open(h, w);
-    let mut label = vec![NONE; h * w];
-    let mut stack = Vec::new();
-    let (mut best, mut best_size, mut next) = (NONE, 0usize, 0u32);
-    for seed in 0..h * w {
-        if blocked[seed] || label[seed] != NONE {
-            continue;
+    let label = Grid::new(h, w, blocked.to_vec()).regions();
+    let mut size = Vec::new();
+    for &l in label.iter().filter(|&&l| l != NO_REGION) {
+        if l as usize >= size.len() {
+            size.resize(l as usize + 1, 0usize);
         }
-        let mut size = 0;
-        label[seed] = next;
-        stack.push(seed);
-        while let Some(i) = stack.pop() {
-            size += 1;
-            shape.for_each_neighbour(i, |j| {
-                if !blocked[j] && label[j] == NONE {
-                    label[j] = next;
-                    stack.push(j);
-                }
-            });
-        }
-        if size > best_size {
-            best = next;
-            best_size = size;
-        }
-        next += 1;
+        size[l as usize] += 1;
     }
+    // The first region of the largest size: max_by_key would keep the last.
+    let (best, best_size) =
+        size.iter().enumerate().fold(
+            (NO_REGION, 0),
+            |(b, bs), (l, &n)| {
+                if n > bs {
+                    (l as u32, n)
+                } else {
+                    (b, bs)
+                }
+            },
+        );
     for (b, &l) in blocked.iter_mut().zip(&label) {
         if l != best {
             *b = true;

@@ -118,17 +118,28 @@ impl Instance {
                 bfs_distances(&self.grid, g)[self.grid.index(s)]
             };
             if d == UNREACHABLE {
-                return Err(Error::instance(
-                    format!(
-                        "agent {agent}'s goal {g} cannot be reached from its start {s} by 4-connected moves"
-                    ),
-                    format!("put agent {agent}'s start and goal in the same connected region of free cells"),
-                ));
+                return Err(unreachable(agent, s, g));
             }
             out.push(d);
         }
         Ok(out)
     }
+
+    /// The first agent whose goal lies in another 4-connected region than its start, if any:
+    /// one labelling pass over the map, so readers can check it before any per-goal search.
+    pub fn unreachable_agent(&self) -> Option<usize> {
+        let region = self.grid.regions();
+        let at = |p: Pos| region[self.grid.index(p)];
+        (0..self.num_agents()).find(|&a| at(self.starts[a]) != at(self.goals[a]))
+    }
+}
+
+/// The error for agent `agent`, whose goal `goal` cannot be reached from `start`.
+pub(crate) fn unreachable(agent: usize, start: Pos, goal: Pos) -> Error {
+    Error::instance(
+        format!("agent {agent}'s goal {goal} cannot be reached from its start {start} by 4-connected moves"),
+        format!("put agent {agent}'s start and goal in the same connected region of free cells"),
+    )
 }
 
 /// The reference's episode step cap by map kind (reference-semantics §5): 40 rows → 256,

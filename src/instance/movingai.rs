@@ -551,6 +551,24 @@ pub fn load_scen_instance(
             }
         }
     }
+    // Before any per-goal search, and here rather than in Instance::new, so that the error
+    // can name the agent's line.
+    let region = grid.regions();
+    let cut = |e: &&ScenEntry| region[grid.index(e.start)] != region[grid.index(e.goal)];
+    if let Some((agent, e)) = entries.iter().enumerate().find(|(_, e)| cut(e)) {
+        let xy = |p: Pos| format!("(x {}, y {})", p.col, p.row);
+        return Err(Error::Instance {
+            at: Some(at(e, 6)),
+            message: format!(
+                "agent {agent}'s goal {} cannot be reached from its start {} by 4-connected moves",
+                xy(e.goal),
+                xy(e.start)
+            ),
+            fix: "put the start and goal in the same connected region of free cells (x is the \
+                  column, y the row)"
+                .into(),
+        });
+    }
     let stem = scen
         .file_stem()
         .map(|s| s.to_string_lossy().into_owned())

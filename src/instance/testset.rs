@@ -160,6 +160,10 @@ impl TestSet {
             conv(starts),
             conv(goals),
         )
+        .and_then(|inst| match inst.unreachable_agent() {
+            Some(a) => Err(super::unreachable(a, inst.starts[a], inst.goals[a])),
+            None => Ok(inst),
+        })
         .map_err(|e| match e {
             Error::Instance { message, fix, .. } => Error::Instance {
                 at: Some(Location::file(&self.path)),
