@@ -124,21 +124,16 @@ mod tests {
     fn bad_lists_name_the_file_and_line() {
         let d = dir("bad");
         std::fs::write(d.join("a.onnx"), "").unwrap();
-        std::fs::write(d.join("nest.models"), "a.onnx\nother.models\n").unwrap();
-        let e = model_files(&[d.join("nest.models")])
-            .unwrap_err()
-            .to_string();
+        let err = |name: &str, text: &str| {
+            std::fs::write(d.join(name), text).unwrap();
+            model_files(&[d.join(name)]).unwrap_err().to_string()
+        };
+        let e = err("nest.models", "a.onnx\nother.models\n");
         assert!(e.contains("nest.models:2"), "{e}");
         assert!(e.contains("do not nest"), "{e}");
-        std::fs::write(d.join("empty.models"), "# nothing\n\n").unwrap();
-        let e = model_files(&[d.join("empty.models")])
-            .unwrap_err()
-            .to_string();
+        let e = err("empty.models", "# nothing\n\n");
         assert!(e.contains("names no model"), "{e}");
-        std::fs::write(d.join("gap.models"), "a.onnx\n\nb.onnx\n").unwrap();
-        let e = model_files(&[d.join("gap.models")])
-            .unwrap_err()
-            .to_string();
+        let e = err("gap.models", "a.onnx\n\nb.onnx\n");
         assert!(e.contains("gap.models:3"), "{e}");
         assert!(e.contains("`b.onnx` is not a file"), "{e}");
         let e = model_files(&[d.join("missing.models")]).unwrap_err();
