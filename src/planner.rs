@@ -240,7 +240,8 @@ impl SolveOptions {
         self
     }
 
-    /// Sets the number of worker threads (at least 1; more than the members are not used).
+    /// Sets the number of worker threads (1 to [`crate::ensemble::MAX_THREADS`], else the solve
+    /// is an [`Error::Usage`]; more than the members are not used).
     pub fn threads(mut self, n: usize) -> SolveOptions {
         self.threads = Some(n);
         self
@@ -450,12 +451,7 @@ impl Planner {
         models: usize,
     ) -> Result<(usize, Vec<Seat>, Vec<usize>)> {
         let max_steps = Planner::step_cap(problem, options)?;
-        if options.threads == Some(0) {
-            return Err(Error::usage(
-                "the thread count must be at least 1",
-                "omit --threads to use all cores",
-            ));
-        }
+        crate::ensemble::check_threads(options.threads)?;
         let all = Seat::all(models, &options.members);
         let (members, indices): (Vec<Seat>, Vec<usize>) = match options.only_member {
             None => (all.clone(), (0..all.len()).collect()),

@@ -1097,6 +1097,10 @@ fn invalid_flag_combinations_exit_2() {
             "the thread count must be at least 1",
         ),
         (
+            vec!["--scen", &sc, "--max-steps", "5", "--threads", "99999"],
+            "--threads 99999 is more than the limit of 1024",
+        ),
+        (
             vec!["--scen", &sc, "--max-steps", "5", "--member", &past],
             &past_error,
         ),

@@ -177,11 +177,33 @@ pub fn run_all_profiled(
     Ok(out)
 }
 
-/// Runs `work` on a pool of `threads` workers (None = rayon's global pool, all cores).
+/// The most worker threads a pool may have. Far above any core count we run on, and low
+/// enough that a typo (`--threads 99999`) is an error, not minutes of thread start-up and one
+/// set of network buffers per thread.
+pub const MAX_THREADS: usize = 1024;
+
+/// Checks a thread count: `None` (all cores) or 1 to [`MAX_THREADS`].
+pub fn check_threads(threads: Option<usize>) -> Result<()> {
+    match threads {
+        Some(0) => Err(Error::usage(
+            "the thread count must be at least 1",
+            "omit --threads to use all cores",
+        )),
+        Some(t) if t > MAX_THREADS => Err(Error::usage(
+            format!("--threads {t} is more than the limit of {MAX_THREADS}"),
+            "give at most the machine's core count (results do not depend on it)",
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// Runs `work` on a pool of `threads` workers (None = rayon's global pool, all cores); a count
+/// over [`MAX_THREADS`] is an error ([`check_threads`]), 0 runs on one.
 pub fn with_threads<T: Send>(
     threads: Option<usize>,
     work: impl FnOnce() -> Result<T> + Send,
 ) -> Result<T> {
+    check_threads(threads.map(|t| t.max(1)))?;
     match threads {
         None => work(),
         Some(t) => rayon::ThreadPoolBuilder::new()
