@@ -31,6 +31,7 @@ PAPER = {  # EPH paper, structured-map table (EL, SR); ../shared/benchmarks/eph-
     "warehouse": {4: 134.56, 8: 151.94, 16: 164.05, 32: 176.35, 64: 189.58},
 }
 AGENTS = (4, 8, 16, 32, 64)
+KINDS = ("den312d", "warehouse", "40length")
 
 
 def shared() -> str:
@@ -44,14 +45,44 @@ def shared() -> str:
 def engine(given=None) -> str:
     if given:
         return given
-    subprocess.run(["cargo", "build", "--release", "--bin", "eph-solve"],
-                   cwd=REPO, check=True, capture_output=True)
+    cmd = ["cargo", "build", "--release", "--bin", "eph-solve"]
+    r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
+    if r.returncode != 0:
+        raise SystemExit(f"error: {' '.join(cmd)} failed ({r.returncode}):\n{r.stderr[-4000:]}"
+                         "fix: build it by hand to see why, or pass --engine PATH/eph-solve")
     return os.path.join(REPO, "target", "release", "eph-solve")
+
+
+def counts(text: str) -> list[int]:
+    """An argparse type: comma-separated agent counts, each at least 1 ('' = none)."""
+    out = []
+    for x in text.split(","):
+        if not x.strip():
+            continue
+        try:
+            n = int(x)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"'{x}' is not a whole number (give e.g. 4,8,16)") from None
+        if n < 1:
+            raise argparse.ArgumentTypeError(f"{n}: an agent count is at least 1")
+        out.append(n)
+    return out
+
+
+def positive(text: str) -> int:
+    """An argparse type: a whole number of at least 1."""
+    try:
+        n = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a whole number") from None
+    if n < 1:
+        raise argparse.ArgumentTypeError(f"{n}: give at least 1")
+    return n
 
 
 def settings(sh: str, only, agents, scen_agents):
     ts = os.path.join(sh, "benchmarks", "eph-testsets")
-    for kind in ("den312d", "warehouse", "40length"):
+    for kind in KINDS:
         if only and kind not in only:
             continue
         for n in agents:
@@ -166,31 +197,33 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[1], formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--model", default=os.path.join(REPO, "models", "eph.models"),
                     help="an .onnx file, or a .models list run as one ensemble (default: the shipped list)")
-    ap.add_argument("--limit", type=int, help="first N instances per test-set setting (default all 100)")
-    ap.add_argument("--only", help="comma-separated kinds: den312d, warehouse, 40length")
-    ap.add_argument("--agents", default=",".join(map(str, AGENTS)), help="test-set agent counts ('' = none)")
-    ap.add_argument("--scen-agents", default="128,256", help="agent counts on the MovingAI scen files ('' = none)")
-    ap.add_argument("--scen-limit", type=int, help="first N scen files per map")
-    ap.add_argument("--threads", type=int, default=2)
-    ap.add_argument("--piece", type=int, help="run each setting in pieces of N instances (bench --skip), merged")
+    ap.add_argument("--limit", type=positive, help="first N instances per test-set setting (default all 100)")
+    ap.add_argument("--only", help="comma-separated kinds: " + ", ".join(KINDS))
+    ap.add_argument("--agents", type=counts, default=list(AGENTS), help="test-set agent counts ('' = none)")
+    ap.add_argument("--scen-agents", type=counts, default=[128, 256],
+                    help="agent counts on the MovingAI scen files ('' = none)")
+    ap.add_argument("--scen-limit", type=positive, help="first N scen files per map")
+    ap.add_argument("--threads", type=positive, default=2)
+    ap.add_argument("--piece", type=positive, help="run each setting in pieces of N instances (bench --skip), merged")
     ap.add_argument("--resume", action="store_true",
                     help="reuse every saved run JSON made with the same model bytes instead of running it again")
     ap.add_argument("--engine", help="the eph-solve binary to run (default: cargo build --release)")
     ap.add_argument("--out", default="eval-results.json")
     args = ap.parse_args(argv)
-    if args.piece is not None and args.piece < 1:
-        ap.error(f"--piece {args.piece}: give a piece size of at least 1 instance")
+    only = set(args.only.split(",")) if args.only else None
+    if only and not only <= set(KINDS):
+        ap.error(f"--only {args.only}: {', '.join(sorted(only - set(KINDS)))} is not a kind "
+                 f"(the kinds: {', '.join(KINDS)})")
+    if args.engine and not (os.path.isfile(args.engine) and os.access(args.engine, os.X_OK)):
+        ap.error(f"--engine {args.engine}: not an executable file (give the path of an eph-solve binary)")
     sh = shared()
     try:
         stamp = model_stamp(args.model)
     except OSError as e:
         ap.error(f"--model {args.model}: cannot read {e.filename}: {e.strerror}")
     exe = engine(args.engine)
-    only = set(args.only.split(",")) if args.only else None
-    scen_agents = [int(x) for x in args.scen_agents.split(",") if x]
     rows = []
-    agents = [int(x) for x in args.agents.split(",") if x]
-    for kind, n, name, extra, size in settings(sh, only, agents, scen_agents):
+    for kind, n, name, extra, size in settings(sh, only, args.agents, args.scen_agents):
         stem = os.path.splitext(args.out)[0] + f".{name}"
         lim = args.scen_limit if "scen" in name else args.limit
         t0 = time.time()
