@@ -20,6 +20,10 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+import requires  # noqa: E402
+
+requires.check(__file__)
+
 import onnx  # noqa: E402
 from onnx import TensorProto  # noqa: E402
 

@@ -22,6 +22,10 @@ from collections import deque
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+import requires  # noqa: E402
+
+requires.check(__file__)
+
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 

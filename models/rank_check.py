@@ -23,6 +23,10 @@ import sys
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 
+import requires  # noqa: E402
+
+requires.check(__file__)
+
 import numpy as np  # noqa: E402
 
 import train  # noqa: E402
