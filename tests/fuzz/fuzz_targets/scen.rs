@@ -57,6 +57,8 @@ fuzz_target!(|data: &[u8]| {
                     assert!(g.is_free(s) && g.is_free(t));
                 }
                 let reach = inst.check_reachable();
+                // The reader rejects unreachable goals itself (naming the scen line).
+                assert!(reach.is_ok(), "{:?}", reach.as_ref().err());
                 let problem = Problem::new(inst);
                 assert_eq!(reach.is_ok(), problem.is_ok());
                 if let (Ok(d), Ok(p)) = (reach, problem) {
