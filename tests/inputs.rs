@@ -2487,6 +2487,17 @@ fn collect_writes_consistent_reproducible_labelled_data() {
         "1.5",
     ]);
     assert!(err.contains("--pockets 1.5 is not in [0, 1]"), "{err}");
+    // A zero that would write an empty or unlabelled dataset is refused, naming the flag.
+    for (flag, rest) in [
+        ("--episodes", vec!["--episodes", "0"]),
+        ("--max-nodes", vec!["--episodes", "1", "--max-nodes", "0"]),
+        ("--max-agents", vec!["--episodes", "1", "--max-agents", "0"]),
+    ] {
+        let mut args = vec!["collect", "--model", s(&model), "--out", s(&c)];
+        args.extend(rest);
+        let err = fails(&args);
+        assert!(err.contains(&format!("{flag} must be at least 1")), "{err}");
+    }
 }
 
 /// `bench --skip/--limit` runs a window of a setting: instances keep their names and results, so

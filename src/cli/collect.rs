@@ -87,11 +87,19 @@ pub fn run(args: &CollectArgs) -> Result<()> {
             "pass a fraction such as 0.5",
         ));
     }
-    if args.max_agents < 1 {
-        return Err(Error::usage(
-            "--max-agents must be at least 1",
-            "pass e.g. --max-agents 64",
-        ));
+    // Zero of any of these runs and writes an empty or unlabelled dataset: say so instead.
+    for (flag, zero, example) in [
+        ("--episodes", args.episodes == 0, "--episodes 1000"),
+        ("--max-agents", args.max_agents == 0, "--max-agents 64"),
+        ("--min-agents", args.min_agents == 0, "--min-agents 4"),
+        ("--max-nodes", args.max_nodes == 0, "--max-nodes 20000"),
+    ] {
+        if zero {
+            return Err(Error::usage(
+                format!("{flag} must be at least 1"),
+                format!("pass e.g. {example}"),
+            ));
+        }
     }
     if args.random_only.is_some() && args.min_agents > args.max_agents {
         return Err(Error::usage(
