@@ -262,11 +262,12 @@ mod tests {
     fn regions_label_connected_free_cells_alike() {
         // .@.
         // .@.
-        // ...   one region (around the bottom), then a blocked column splits the top row.
+        // ...   one region: the bottom row joins the two columns.
         let g = Grid::new(3, 3, [0, 1, 0, 0, 1, 0, 0, 0, 0].map(|b| b == 1).to_vec());
         let r = g.regions();
         assert_eq!(r[1], NO_REGION);
         assert!(r.iter().filter(|&&l| l != NO_REGION).all(|&l| l == 0));
+        // Without the bottom row the blocked column splits them: labels in row-major order.
         let split = Grid::new(2, 3, [0, 1, 0, 0, 1, 0].map(|b| b == 1).to_vec());
         assert_eq!(split.regions(), vec![0, NO_REGION, 1, 0, NO_REGION, 1]);
     }

@@ -365,18 +365,13 @@ fn keep_largest_region(h: usize, w: usize, blocked: &mut [bool]) -> usize {
         }
         size[l as usize] += 1;
     }
-    // The first region of the largest size: max_by_key would keep the last.
-    let (best, best_size) =
-        size.iter().enumerate().fold(
-            (NO_REGION, 0),
-            |(b, bs), (l, &n)| {
-                if n > bs {
-                    (l as u32, n)
-                } else {
-                    (b, bs)
-                }
-            },
-        );
+    // The first region of the largest size (strictly larger replaces it).
+    let (mut best, mut best_size) = (NO_REGION, 0);
+    for (l, &n) in size.iter().enumerate() {
+        if n > best_size {
+            (best, best_size) = (l as u32, n);
+        }
+    }
     for (b, &l) in blocked.iter_mut().zip(&label) {
         if l != best {
             *b = true;
