@@ -48,7 +48,7 @@ def engine(given=None) -> str:
     cmd = ["cargo", "build", "--release", "--bin", "eph-solve"]
     r = subprocess.run(cmd, cwd=REPO, capture_output=True, text=True)
     if r.returncode != 0:
-        raise SystemExit(f"error: {' '.join(cmd)} failed ({r.returncode}):\n{r.stderr[-4000:]}"
+        raise SystemExit(f"error: {' '.join(cmd)} failed ({r.returncode}):\n{r.stderr[-4000:].rstrip()}\n"
                          "fix: build it by hand to see why, or pass --engine PATH/eph-solve")
     return os.path.join(REPO, "target", "release", "eph-solve")
 
