@@ -53,22 +53,6 @@ def engine(given=None) -> str:
     return os.path.join(REPO, "target", "release", "eph-solve")
 
 
-def counts(text: str) -> list[int]:
-    """An argparse type: comma-separated agent counts, each at least 1 ('' = none)."""
-    out = []
-    for x in text.split(","):
-        if not x.strip():
-            continue
-        try:
-            n = int(x)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"'{x}' is not a whole number (give e.g. 4,8,16)") from None
-        if n < 1:
-            raise argparse.ArgumentTypeError(f"{n}: an agent count is at least 1")
-        out.append(n)
-    return out
-
-
 def positive(text: str) -> int:
     """An argparse type: a whole number of at least 1."""
     try:
@@ -78,6 +62,11 @@ def positive(text: str) -> int:
     if n < 1:
         raise argparse.ArgumentTypeError(f"{n}: give at least 1")
     return n
+
+
+def counts(text: str) -> list[int]:
+    """An argparse type: comma-separated agent counts, each at least 1 ('' = none)."""
+    return [positive(x) for x in text.split(",") if x.strip()]
 
 
 def settings(sh: str, only, agents, scen_agents):
