@@ -551,11 +551,19 @@ pub fn load_scen_instance(
             }
         }
     }
-    // Before any per-goal search, and here rather than in Instance::new, so that the error
-    // can name the agent's line.
-    let region = grid.regions();
-    let cut = |e: &&ScenEntry| region[grid.index(e.start)] != region[grid.index(e.goal)];
-    if let Some((agent, e)) = entries.iter().enumerate().find(|(_, e)| cut(e)) {
+    let stem = scen
+        .file_stem()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "scen".into());
+    let inst = Instance::new(
+        format!("{stem}_{n}agents"),
+        Arc::new(grid),
+        entries.iter().map(|e| e.start).collect(),
+        entries.iter().map(|e| e.goal).collect(),
+    )?;
+    // Before any per-goal search, and named at the agent's line and goal field.
+    if let Some(agent) = inst.unreachable_agent() {
+        let e = &entries[agent];
         let xy = |p: Pos| format!("(x {}, y {})", p.col, p.row);
         return Err(Error::Instance {
             at: Some(at(e, 6)),
@@ -569,16 +577,7 @@ pub fn load_scen_instance(
                 .into(),
         });
     }
-    let stem = scen
-        .file_stem()
-        .map(|s| s.to_string_lossy().into_owned())
-        .unwrap_or_else(|| "scen".into());
-    Instance::new(
-        format!("{stem}_{n}agents"),
-        Arc::new(grid),
-        entries.iter().map(|e| e.start).collect(),
-        entries.iter().map(|e| e.goal).collect(),
-    )
+    Ok(inst)
 }
 
 #[cfg(test)]
