@@ -279,45 +279,49 @@ mod x86 {
         }
     }
 
+    /// Rows per AVX2 block. AVX2 has 16 vector registers: 6 rows × 2 vectors of accumulators,
+    /// the panel's two vectors and the broadcast take 15. A block of 3 rows × 32 columns needed
+    /// 17 and spilled an accumulator to the stack on every multiply-add (2026-12-25: 38% of the
+    /// matrix product's samples on the spill's store and reload, Zen 3).
+    const MR2: usize = 6;
+
+    /// Columns per AVX2 block: half a panel.
+    const NR2: usize = NR / 2;
+
+    /// `R` rows `a[r · k + kk]` against one half of a panel (`cols` ≤ 16 of its columns are
+    /// real); the accumulators start from `bias`.
     #[target_feature(enable = "avx2,fma")]
-    #[allow(clippy::needless_range_loop)]
     unsafe fn block256<const R: usize>(
         a: *const f32,
         k: usize,
-        panel: *const f32,
+        half: *const f32,
         bias: *const f32,
         out: *mut f32,
         ldc: usize,
         cols: usize,
     ) {
-        let bb = [
-            _mm256_loadu_ps(bias),
-            _mm256_loadu_ps(bias.add(8)),
-            _mm256_loadu_ps(bias.add(16)),
-            _mm256_loadu_ps(bias.add(24)),
-        ];
+        let bb = [_mm256_loadu_ps(bias), _mm256_loadu_ps(bias.add(8))];
         let mut acc = [bb; R];
         for kk in 0..k {
-            let pp = panel.add(kk * NR);
-            let p = [
-                _mm256_loadu_ps(pp),
-                _mm256_loadu_ps(pp.add(8)),
-                _mm256_loadu_ps(pp.add(16)),
-                _mm256_loadu_ps(pp.add(24)),
-            ];
+            let pp = half.add(kk * NR);
+            let (p0, p1) = (_mm256_loadu_ps(pp), _mm256_loadu_ps(pp.add(8)));
             for (r, accr) in acc.iter_mut().enumerate() {
                 let x = _mm256_set1_ps(*a.add(r * k + kk));
-                for v in 0..4 {
-                    accr[v] = _mm256_fmadd_ps(x, p[v], accr[v]);
-                }
+                accr[0] = _mm256_fmadd_ps(x, p0, accr[0]);
+                accr[1] = _mm256_fmadd_ps(x, p1, accr[1]);
             }
         }
         for (r, accr) in acc.iter().enumerate() {
-            let mut tmp = [0f32; NR];
-            for v in 0..4 {
-                _mm256_storeu_ps(tmp.as_mut_ptr().add(8 * v), accr[v]);
+            let o = out.add(r * ldc);
+            if cols == NR2 {
+                _mm256_storeu_ps(o, accr[0]);
+                _mm256_storeu_ps(o.add(8), accr[1]);
+            } else {
+                let mut tmp = [0f32; NR2];
+                _mm256_storeu_ps(tmp.as_mut_ptr(), accr[0]);
+                _mm256_storeu_ps(tmp.as_mut_ptr().add(8), accr[1]);
+                std::ptr::copy_nonoverlapping(tmp.as_ptr(), o, cols);
             }
-            std::ptr::copy_nonoverlapping(tmp.as_ptr(), out.add(r * ldc), cols);
         }
     }
 
@@ -328,19 +332,34 @@ mod x86 {
         for i0 in (0..m).step_by(MC) {
             let i1 = (i0 + MC).min(m);
             for p in 0..b.panels() {
-                let panel = b.data.as_ptr().add(p * k * NR);
-                let bias = b.bias.as_ptr().add(p * NR);
-                let cols = NR.min(n - p * NR);
-                let mut i = i0;
-                while i < i1 {
-                    let r = (i1 - i).min(3);
-                    let (aa, oo) = (ap.add(i * k), cp.add(i * n + p * NR));
-                    match r {
-                        3 => block256::<3>(aa, k, panel, bias, oo, n, cols),
-                        2 => block256::<2>(aa, k, panel, bias, oo, n, cols),
-                        _ => block256::<1>(aa, k, panel, bias, oo, n, cols),
+                // The second half of a panel that only padding fills is skipped.
+                for h in 0..2 {
+                    let j0 = p * NR + h * NR2;
+                    if j0 >= n {
+                        break;
                     }
-                    i += r;
+                    let half = b.data.as_ptr().add(p * k * NR + h * NR2);
+                    let bias = b.bias.as_ptr().add(j0);
+                    let cols = NR2.min(n - j0);
+                    let mut i = i0;
+                    while i < i1 {
+                        let r = (i1 - i).min(MR2);
+                        let (aa, oo) = (ap.add(i * k), cp.add(i * n + j0));
+                        macro_rules! go {
+                            ($r:literal) => {
+                                block256::<$r>(aa, k, half, bias, oo, n, cols)
+                            };
+                        }
+                        match r {
+                            6 => go!(6),
+                            5 => go!(5),
+                            4 => go!(4),
+                            3 => go!(3),
+                            2 => go!(2),
+                            _ => go!(1),
+                        }
+                        i += r;
+                    }
                 }
             }
         }
@@ -353,8 +372,9 @@ mod tests {
 
     #[test]
     fn paths_agree_bitwise_and_rows_are_independent() {
-        // The second shape is deeper than one K slice of the AVX-512 path (accumulators resumed).
-        for (m, k, n) in [(13, 37, 45), (14, 600, 40)] {
+        // The second shape is deeper than one K slice of the AVX-512 path (accumulators resumed);
+        // the others end in a panel of at most half its columns, or fill every panel.
+        for (m, k, n) in [(13, 37, 45), (14, 600, 40), (7, 20, 5), (101, 33, 64)] {
             check_shape(m, k, n);
         }
     }
@@ -373,6 +393,20 @@ mod tests {
         let mut s = vec![0f32; m * n];
         gemm_scalar(&a, m, &b, &mut s);
         assert_eq!(c, s);
+        // Every vector path this CPU has, not only the one `gemm` picks.
+        #[cfg(target_arch = "x86_64")]
+        {
+            let mut v = vec![0f32; m * n];
+            if is_x86_feature_detected!("avx2") && is_x86_feature_detected!("fma") {
+                unsafe { x86::gemm_avx2(&a, m, &b, &mut v) };
+                assert_eq!(v, s, "AVX2 path, {m}×{k}×{n}");
+            }
+            if is_x86_feature_detected!("avx512f") {
+                v.fill(0.0);
+                unsafe { x86::gemm_avx512(&a, m, &b, &mut v) };
+                assert_eq!(v, s, "AVX-512 path, {m}×{k}×{n}");
+            }
+        }
         for i in 0..m {
             let mut one = vec![0f32; n];
             gemm(&a[i * k..(i + 1) * k], 1, &b, &mut one);
