@@ -173,6 +173,17 @@ mod x86 {
     use super::{Packed, NR};
     use std::arch::x86_64::*;
 
+    /// `$block::<R>(args)` for the block height `R == $r`: a const generic needs one literal per
+    /// height (the listed ones, else 1).
+    macro_rules! by_rows {
+        ($r:expr, $block:ident $args:tt, [$($n:literal)*]) => {
+            match $r {
+                $($n => $block::<$n> $args,)*
+                _ => $block::<1> $args,
+            }
+        };
+    }
+
     /// Rows of A kept in L2 while all panels are swept (a multiple of the 12-row block).
     const MC: usize = 96;
 
@@ -253,25 +264,11 @@ mod x86 {
                     while i < i1 {
                         let r = (i1 - i).min(12);
                         let (aa, oo) = (ap.add(i * k + k0), cp.add(i * n + p * NR));
-                        macro_rules! go {
-                            ($r:literal) => {
-                                block512::<$r>(aa, k, kl, panel, bias, oo, n, cols, resume)
-                            };
-                        }
-                        match r {
-                            12 => go!(12),
-                            11 => go!(11),
-                            10 => go!(10),
-                            9 => go!(9),
-                            8 => go!(8),
-                            7 => go!(7),
-                            6 => go!(6),
-                            5 => go!(5),
-                            4 => go!(4),
-                            3 => go!(3),
-                            2 => go!(2),
-                            _ => go!(1),
-                        }
+                        by_rows!(
+                            r,
+                            block512(aa, k, kl, panel, bias, oo, n, cols, resume),
+                            [12 11 10 9 8 7 6 5 4 3 2]
+                        );
                         i += r;
                     }
                 }
@@ -311,17 +308,12 @@ mod x86 {
                 accr[1] = _mm256_fmadd_ps(x, p1, accr[1]);
             }
         }
+        // Through a buffer: `cols` may be short of the half (once per row and block, not per k).
+        let mut tmp = [0f32; NR2];
         for (r, accr) in acc.iter().enumerate() {
-            let o = out.add(r * ldc);
-            if cols == NR2 {
-                _mm256_storeu_ps(o, accr[0]);
-                _mm256_storeu_ps(o.add(8), accr[1]);
-            } else {
-                let mut tmp = [0f32; NR2];
-                _mm256_storeu_ps(tmp.as_mut_ptr(), accr[0]);
-                _mm256_storeu_ps(tmp.as_mut_ptr().add(8), accr[1]);
-                std::ptr::copy_nonoverlapping(tmp.as_ptr(), o, cols);
-            }
+            _mm256_storeu_ps(tmp.as_mut_ptr(), accr[0]);
+            _mm256_storeu_ps(tmp.as_mut_ptr().add(8), accr[1]);
+            std::ptr::copy_nonoverlapping(tmp.as_ptr(), out.add(r * ldc), cols);
         }
     }
 
@@ -345,19 +337,7 @@ mod x86 {
                     while i < i1 {
                         let r = (i1 - i).min(MR2);
                         let (aa, oo) = (ap.add(i * k), cp.add(i * n + j0));
-                        macro_rules! go {
-                            ($r:literal) => {
-                                block256::<$r>(aa, k, half, bias, oo, n, cols)
-                            };
-                        }
-                        match r {
-                            6 => go!(6),
-                            5 => go!(5),
-                            4 => go!(4),
-                            3 => go!(3),
-                            2 => go!(2),
-                            _ => go!(1),
-                        }
+                        by_rows!(r, block256(aa, k, half, bias, oo, n, cols), [6 5 4 3 2]);
                         i += r;
                     }
                 }
