@@ -353,8 +353,15 @@ mod tests {
     #[test]
     fn paths_agree_bitwise_and_rows_are_independent() {
         // The second shape is deeper than one K slice of the AVX-512 path (accumulators resumed);
-        // the others end in a panel of at most half its columns, or fill every panel.
-        for (m, k, n) in [(13, 37, 45), (14, 600, 40), (7, 20, 5), (101, 33, 64)] {
+        // the last panel is filled up to its first half (45, 40, 5), into its second half (57),
+        // or whole (64): each way the AVX2 path's half blocks can end.
+        for (m, k, n) in [
+            (13, 37, 45),
+            (14, 600, 40),
+            (7, 20, 5),
+            (9, 50, 57),
+            (101, 33, 64),
+        ] {
             check_shape(m, k, n);
         }
     }
