@@ -184,7 +184,8 @@ mod x86 {
         };
     }
 
-    /// Rows of A kept in L2 while all panels are swept (a multiple of the 12-row block).
+    /// Rows of A kept in L2 while all panels are swept (a multiple of both block heights, the
+    /// AVX-512 path's 12 and the AVX2 path's `MR2`, so only the last block of A can be short).
     const MC: usize = 96;
 
     /// Depth of one pass over K: a panel's slice (`KC × NR` floats, 32 KiB) stays in L1 while
