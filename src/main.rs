@@ -14,7 +14,7 @@ mod cli;
 
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, FromArgMatches, Parser, Subcommand};
 
 #[derive(Parser, Debug)]
 #[command(
@@ -43,8 +43,23 @@ enum Command {
     Collect(cli::collect::CollectArgs),
 }
 
+/// Lets every option that takes a value take a negative number as it, in every subcommand, so
+/// that `--max-steps -5` gets the option's own "invalid value" error (or our range check) rather
+/// than clap's "unexpected argument '-5'", which does not say which option was wrong.
+fn negative_values(cmd: clap::Command) -> clap::Command {
+    cmd.mut_args(|a| {
+        if a.get_action().takes_values() {
+            a.allow_negative_numbers(true)
+        } else {
+            a
+        }
+    })
+    .mut_subcommands(negative_values)
+}
+
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let matches = negative_values(Cli::command()).get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     let result = match &cli.command {
         Some(Command::Inspect(args)) => cli::inspect::run(args),
         Some(Command::Gen(args)) => cli::gen::run(args),

@@ -1273,6 +1273,22 @@ fn invalid_flag_combinations_exit_2() {
         let err = solve_fails(&dir, &args, 2);
         assert!(err.contains(want), "{args:?}\n got: {err}\nwant: {want}");
     }
+    // A negative number reaches the option's own parser or range check (main.rs,
+    // negative_values), not clap's "unexpected argument '-5'"; in a subcommand too (inspect,
+    // below).
+    for (rest, want) in [
+        ("--max-steps -5", "invalid value '-5' for '--max-steps <T>'"),
+        ("--tau 1 --rho -1", "invalid value '-1' for '--rho <RHO>'"),
+        (
+            "--max-steps 5 --time-limit -1",
+            "--time-limit -1 is not a positive number of seconds",
+        ),
+    ] {
+        let mut args = vec!["--scen", sc.as_str()];
+        args.extend(rest.split(' '));
+        let err = solve_fails(&dir, &args, 2);
+        assert!(err.contains(want), "{args:?}\n got: {err}\nwant: {want}");
+    }
     // Output paths are checked before any work.
     let o = bin(&["--scen", &sc, "--max-steps", "5", "--out", &nodir]);
     let err = String::from_utf8_lossy(&o.stderr);
@@ -1299,6 +1315,11 @@ fn invalid_flag_combinations_exit_2() {
     assert_eq!(o.status.code(), Some(2), "{err}");
     assert!(err.contains("--out and --plan both name"), "{err}");
     assert!(!here.exists());
+    let err = fails(&["inspect", "--scen", &sc, "--agents", "-2"]);
+    assert!(
+        err.contains("invalid value '-2' for '--agents <N>'"),
+        "{err}"
+    );
     // gen cannot create its output folder where a file is.
     let err = fails(&[
         "gen", "random", "--size", "8", "--agents", "1", "--seed", "1", "--out", &sc,
