@@ -58,8 +58,10 @@ fn negative_values(cmd: clap::Command) -> clap::Command {
 }
 
 fn main() -> ExitCode {
-    let matches = negative_values(Cli::command()).get_matches();
-    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
+    // What `Cli::parse` does, on the adjusted command (its errors formatted against it).
+    let mut command = negative_values(Cli::command());
+    let matches = command.get_matches_mut();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.format(&mut command).exit());
     let result = match &cli.command {
         Some(Command::Inspect(args)) => cli::inspect::run(args),
         Some(Command::Gen(args)) => cli::gen::run(args),
